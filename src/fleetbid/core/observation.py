@@ -1,0 +1,82 @@
+"""The feature observation of SPEC §6, in NumPy, for one auction round.
+
+For agent ``j`` and look-ahead slot ``k`` the observation is a vector of ``NUM_FEATURES``
+values scaled to about ``[0, 1]``; the layout is :data:`FEATURES` (stored in exported policy
+files, so the live service computes exactly what the learner saw). The JAX simulator has an
+equal implementation, tested against this one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from fleetbid.core.types import AuctionView
+
+FEATURES: tuple[str, ...] = (
+    # agent
+    "agent_x",  # effective position x / (W - 1)
+    "agent_y",  # effective position y / (H - 1)
+    "agent_ability",  # a_j / 2
+    "agent_held",  # tasks held / (N + 1)
+    "time",  # t / max_steps
+    # task in slot k
+    "task_start_x",
+    "task_start_y",
+    "task_end_x",
+    "task_end_y",
+    "task_ability",  # r_i / 2
+    "task_slack",  # (deadline - t) / (W + H - 2), clipped to [-1, 4]
+    "dist_to_start",  # d(effective position, start) / (W + H - 2)
+    "dist_start_end",  # d(start, end) / (W + H - 2)
+    "slot",  # k / max(K - 1, 1)
+    # mask
+    "masked",  # 1 when the slot is empty or the agent cannot serve the task
+)
+NUM_FEATURES = len(FEATURES)
+MAX_ABILITY = 2
+SLACK_CLIP = (-1.0, 4.0)
+
+
+def observe(view: AuctionView) -> npt.NDArray[np.float32]:
+    """``(A, K, NUM_FEATURES)`` float32 observations; masked slots have all task features 0."""
+    width, height = view.grid
+    num_agents, num_slots = view.num_agents, view.num_slots
+    sx = float(max(width - 1, 1))
+    sy = float(max(height - 1, 1))
+    span = float(max(width + height - 2, 1))
+    capable = view.capable()
+    valid = view.slot_valid[None, :] & np.ones((num_agents, 1), dtype=bool)
+
+    obs = np.zeros((num_agents, num_slots, NUM_FEATURES), dtype=np.float32)
+    pos = view.agent_pos.astype(np.float32)
+    obs[:, :, 0] = (pos[:, 0] / sx)[:, None]
+    obs[:, :, 1] = (pos[:, 1] / sy)[:, None]
+    obs[:, :, 2] = (view.agent_ability.astype(np.float32) / MAX_ABILITY)[:, None]
+    obs[:, :, 3] = (view.agent_held.astype(np.float32) / (view.queue_capacity + 1))[:, None]
+    obs[:, :, 4] = np.float32(view.t / max(view.max_steps, 1))
+
+    start = view.task_start.astype(np.float32)
+    end = view.task_end.astype(np.float32)
+    slack = np.clip((view.task_deadline - view.t) / span, *SLACK_CLIP).astype(np.float32)
+    d_start = view.distance_to_start().astype(np.float32) / span
+    d_task = np.abs(view.task_start - view.task_end).sum(axis=-1).astype(np.float32) / span
+    task = np.stack(
+        [
+            start[:, 0] / sx,
+            start[:, 1] / sy,
+            end[:, 0] / sx,
+            end[:, 1] / sy,
+            view.task_ability.astype(np.float32) / MAX_ABILITY,
+            slack,
+            np.zeros(num_slots, dtype=np.float32),
+            d_task,
+            np.arange(num_slots, dtype=np.float32) / max(num_slots - 1, 1),
+        ],
+        axis=-1,
+    )  # (K, 9)
+    obs[:, :, 5:14] = task[None, :, :]
+    obs[:, :, 11] = d_start
+    obs[:, :, 5:14] *= valid[:, :, None]
+    obs[:, :, 14] = (~capable).astype(np.float32)
+    return obs

@@ -1,0 +1,65 @@
+"""Plain types shared by the simulator and the live service.
+
+``AuctionView`` is everything a dispatcher may see in one auction round (SPEC §5): the
+eligible agents, the look-ahead set, effective positions, abilities and the clock.
+Multi-agent data are stacked arrays: ``(A, …)`` for agents, ``(K, …)`` for look-ahead slots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class AuctionView:
+    """The state one auction round sees.
+
+    The look-ahead set has ``K`` slots; slots past the end of the global queue are marked
+    invalid in ``slot_valid`` and their task fields are zero.
+    """
+
+    grid: tuple[int, int]  # (W, H)
+    t: int  # the clock
+    queue_capacity: int  # N: an agent may hold N + 1 tasks (current + queue)
+    agent_pos: IntArray  # (A, 2) effective position: end cell of the last held task, or own cell
+    agent_ability: IntArray  # (A,)
+    agent_held: IntArray  # (A,) tasks held (current + individual queue)
+    agent_eligible: BoolArray  # (A,) held < N + 1
+    slot_valid: BoolArray  # (K,) slot holds a queued task
+    task_start: IntArray  # (K, 2)
+    task_end: IntArray  # (K, 2)
+    task_ability: IntArray  # (K,) required ability level
+    task_deadline: IntArray  # (K,) absolute step
+    task_create: IntArray  # (K,)
+    max_steps: int = 1  # episode horizon, used to scale the clock in observations
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.agent_pos.shape[0])
+
+    @property
+    def num_slots(self) -> int:
+        return int(self.slot_valid.shape[0])
+
+    def capable(self) -> BoolArray:
+        """``(A, K)``: agent can serve the slot's task (``a_j >= r_i``) and the slot is valid."""
+        return (self.agent_ability[:, None] >= self.task_ability[None, :]) & self.slot_valid[None, :]
+
+    def biddable(self) -> BoolArray:
+        """``(A, K)``: pairs whose bid can count — eligible agent, valid slot, capable agent."""
+        return self.capable() & self.agent_eligible[:, None]
+
+    def distance_to_start(self) -> IntArray:
+        """``(A, K)`` Manhattan distance from each effective position to each task start."""
+        return np.abs(self.agent_pos[:, None, :] - self.task_start[None, :, :]).sum(axis=-1)
+
+
+def manhattan(p: npt.ArrayLike, q: npt.ArrayLike) -> IntArray:
+    """Manhattan distance along the last axis."""
+    return np.abs(np.asarray(p) - np.asarray(q)).sum(axis=-1)

@@ -1,0 +1,1 @@
+"""The simulator: config and instances, generator, reference (the executable spec), JAX env."""

@@ -1,0 +1,207 @@
+"""Episode generator and scenario files (SPEC §2).
+
+Episode ``e`` of seed ``s`` is fully determined by ``(s, e)`` (common random numbers): the
+initial positions come from the stream ``(s, e, 0)`` and the task set from ``(s, e, 1)``, so
+every dispatcher sees the same episode, and the report preset can keep one task set while
+drawing fresh positions (``task_episode``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleetbid.sim.types import ConfigError, EnvConfig, Instance
+
+POSITION_STREAM = 0
+TASK_STREAM = 1
+ABILITY_STREAM = 2
+
+
+def agent_abilities(cfg: EnvConfig, seed: int) -> np.ndarray:
+    """Default ``j mod 3``; an explicit list; or ``random`` (drawn per seed, fixed over episodes)."""
+    if cfg.abilities is None:
+        return np.arange(cfg.num_agents, dtype=np.int64) % 3
+    if isinstance(cfg.abilities, str):
+        rng = np.random.default_rng([seed, ABILITY_STREAM])
+        return rng.integers(0, 3, size=cfg.num_agents, dtype=np.int64)
+    return np.asarray(cfg.abilities, dtype=np.int64)
+
+
+def arrival_times(cfg: EnvConfig, rng: np.random.Generator) -> np.ndarray:
+    """Creation steps: ``n_initial`` at t = 0, then Poisson(rate) per step until M exist."""
+    times = [0] * cfg.n_initial
+    t = 0
+    while len(times) < cfg.num_tasks:
+        t += 1
+        n = int(rng.poisson(cfg.rate))
+        times.extend([t] * min(n, cfg.num_tasks - len(times)))
+    return np.asarray(times, dtype=np.int64)
+
+
+def generate(cfg: EnvConfig, seed: int, episode: int = 0, task_episode: int | None = None) -> Instance:
+    """Episode ``episode`` of ``seed``; ``task_episode`` (if given) fixes the task set instead."""
+    te = episode if task_episode is None else task_episode
+    abilities = agent_abilities(cfg, seed)
+    pos_rng = np.random.default_rng([seed, episode, POSITION_STREAM])
+    cells = cfg.width * cfg.height
+    flat = pos_rng.integers(0, cells, size=cfg.num_agents)
+    agent_pos = np.stack([flat % cfg.width, flat // cfg.width], axis=-1).astype(np.int64)
+
+    rng = np.random.default_rng([seed, te, TASK_STREAM])
+    m = cfg.num_tasks
+    create = arrival_times(cfg, rng)
+    start_flat = rng.integers(0, cells, size=m)
+    end_flat = rng.integers(0, cells - 1, size=m)
+    end_flat = end_flat + (end_flat >= start_flat)  # uniform over cells other than start
+    start = np.stack([start_flat % cfg.width, start_flat // cfg.width], axis=-1)
+    end = np.stack([end_flat % cfg.width, end_flat // cfg.width], axis=-1)
+    ability = abilities[rng.integers(0, cfg.num_agents, size=m)]
+    slack = rng.integers(cfg.slack_min, cfg.slack_max + 1, size=m)
+    deadline = create + np.abs(start - end).sum(axis=-1) + slack
+    return Instance(
+        width=cfg.width,
+        height=cfg.height,
+        agent_pos=agent_pos,
+        agent_ability=abilities.copy(),
+        task_id=np.arange(m, dtype=np.int64),
+        task_start=start.astype(np.int64),
+        task_end=end.astype(np.int64),
+        task_create=create,
+        task_deadline=deadline.astype(np.int64),
+        task_ability=ability.astype(np.int64),
+        name=cfg.run_name,
+    )
+
+
+# --------------------------------------------------------------------------- scenario files
+
+
+def _int(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(where, f"expected an integer, got {json.dumps(value)}")
+    return value
+
+
+def _cell(value: Any, where: str, width: int, height: int) -> tuple[int, int]:
+    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 2:
+        raise ConfigError(where, f"expected a cell [x, y], got {json.dumps(value)}")
+    x, y = _int(value[0], f"{where}[0]"), _int(value[1], f"{where}[1]")
+    if not (0 <= x < width and 0 <= y < height):
+        raise ConfigError(where, f"cell [{x}, {y}] is outside the {width} x {height} grid")
+    return x, y
+
+
+def _field(obj: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in obj:
+        raise ConfigError(f"{where}.{key}", "missing")
+    return obj[key]
+
+
+def instance_from_scenario(data: Any, name: str = "scenario") -> Instance:
+    """Validate a parsed scenario (SPEC §2) and build its instance; ``ConfigError`` names the field."""
+    if not isinstance(data, Mapping):
+        raise ConfigError("scenario", "expected a JSON object with grid, agents and tasks")
+    grid = _field(data, "grid", "scenario")
+    if not isinstance(grid, Sequence) or isinstance(grid, str) or len(grid) != 2:
+        raise ConfigError("grid", f"expected [W, H], got {json.dumps(grid)}")
+    width, height = _int(grid[0], "grid[0]"), _int(grid[1], "grid[1]")
+    if width < 1 or height < 1 or width * height < 2:
+        raise ConfigError("grid", f"needs W, H >= 1 and at least 2 cells, got [{width}, {height}]")
+
+    agents = _field(data, "agents", "scenario")
+    if not isinstance(agents, Sequence) or isinstance(agents, str) or not agents:
+        raise ConfigError("agents", "expected a non-empty list")
+    pos, abil = [], []
+    for j, agent in enumerate(agents):
+        where = f"agents[{j}]"
+        if not isinstance(agent, Mapping):
+            raise ConfigError(where, "expected an object with pos and ability")
+        pos.append(_cell(_field(agent, "pos", where), f"{where}.pos", width, height))
+        a = _int(_field(agent, "ability", where), f"{where}.ability")
+        if a not in (0, 1, 2):
+            raise ConfigError(f"{where}.ability", f"must be 0, 1 or 2, got {a}")
+        abil.append(a)
+
+    tasks = _field(data, "tasks", "scenario")
+    if not isinstance(tasks, Sequence) or isinstance(tasks, str) or not tasks:
+        raise ConfigError("tasks", "expected a non-empty list")
+    top = max(abil)
+    seen: dict[int, int] = {}
+    rows = []
+    for i, task in enumerate(tasks):
+        where = f"tasks[{i}]"
+        if not isinstance(task, Mapping):
+            raise ConfigError(where, "expected an object")
+        tid = _int(_field(task, "id", where), f"{where}.id")
+        if tid in seen:
+            raise ConfigError(f"{where}.id", f"duplicate id {tid} (also tasks[{seen[tid]}])")
+        seen[tid] = i
+        start = _cell(_field(task, "start", where), f"{where}.start", width, height)
+        end = _cell(_field(task, "end", where), f"{where}.end", width, height)
+        if start == end:
+            raise ConfigError(f"{where}.end", f"equals start {list(start)}")
+        create = _int(_field(task, "create", where), f"{where}.create")
+        if create < 0:
+            raise ConfigError(f"{where}.create", f"negative time {create}")
+        deadline = _int(_field(task, "deadline", where), f"{where}.deadline")
+        if deadline < 0:
+            raise ConfigError(f"{where}.deadline", f"negative time {deadline}")
+        if deadline < create:
+            raise ConfigError(f"{where}.deadline", f"{deadline} is before create {create}")
+        ability = _int(task.get("ability", 0), f"{where}.ability")
+        if ability < 0 or ability > top:
+            raise ConfigError(
+                f"{where}.ability", f"no agent has ability {ability} (highest is {top})"
+            )
+        rows.append((create, tid, start, end, deadline, ability))
+    rows.sort(key=lambda r: (r[0], r[1]))  # queue order: creation, then id
+    return Instance(
+        width=width,
+        height=height,
+        agent_pos=np.asarray(pos, dtype=np.int64).reshape(-1, 2),
+        agent_ability=np.asarray(abil, dtype=np.int64),
+        task_id=np.asarray([r[1] for r in rows], dtype=np.int64),
+        task_start=np.asarray([r[2] for r in rows], dtype=np.int64).reshape(-1, 2),
+        task_end=np.asarray([r[3] for r in rows], dtype=np.int64).reshape(-1, 2),
+        task_create=np.asarray([r[0] for r in rows], dtype=np.int64),
+        task_deadline=np.asarray([r[4] for r in rows], dtype=np.int64),
+        task_ability=np.asarray([r[5] for r in rows], dtype=np.int64),
+        name=name,
+    )
+
+
+def load_scenario(path: str | Path) -> Instance:
+    """Read and validate a scenario JSON file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(str(p), f"cannot read ({exc.strerror or exc})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(str(p), f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    try:
+        return instance_from_scenario(data, name=p.name)
+    except ConfigError as exc:
+        raise ConfigError(f"{p.name}: {exc.field}", exc.reason) from None
+
+
+def scenario_config(inst: Instance, lookahead: int, queue: int, max_steps: int | None = None) -> EnvConfig:
+    """An ``EnvConfig`` matching a scenario's sizes (for horizons and names)."""
+    return EnvConfig(
+        width=inst.width,
+        height=inst.height,
+        num_agents=inst.num_agents,
+        num_tasks=inst.num_tasks,
+        lookahead=lookahead,
+        queue=queue,
+        abilities=tuple(int(a) for a in inst.agent_ability),
+        max_steps=max_steps,
+        name=inst.name,
+    )

@@ -1,0 +1,118 @@
+"""Episode metrics of SPEC §4 and their aggregation over episodes."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from scipy import stats
+
+from fleetbid.sim.reference import ReferenceSim
+
+METRICS: tuple[str, ...] = (
+    "reward",
+    "delay_mean",
+    "delay_sum",
+    "lateness_mean",
+    "late_rate",
+    "leadtime_mean",
+    "leadtime_sum",
+    "wait_mean",
+    "norm_distance",
+    "makespan",
+    "completed",
+    "steps",
+    "truncated",
+)
+
+
+def episode_metrics(
+    *,
+    reward: float,
+    distance: float,
+    start: npt.ArrayLike,
+    end: npt.ArrayLike,
+    create: npt.ArrayLike,
+    deadline: npt.ArrayLike,
+    assign: npt.ArrayLike,
+    complete: npt.ArrayLike,
+    steps: int,
+    truncated: bool,
+) -> dict[str, float]:
+    """SPEC §4 over the completed tasks ``C`` (``complete >= 0``).
+
+    Means over an empty ``C`` are NaN; ``norm_distance`` is NaN when ``C`` is empty.
+    """
+    complete_a = np.asarray(complete, dtype=np.int64)
+    done = complete_a >= 0
+    n = int(done.sum())
+    c = complete_a[done]
+    dl = np.asarray(deadline, dtype=np.int64)[done]
+    cr = np.asarray(create, dtype=np.int64)[done]
+    asg = np.asarray(assign, dtype=np.int64)[done]
+    loaded = np.abs(np.asarray(start)[done] - np.asarray(end)[done]).sum(axis=-1)
+    delay = c - dl
+    lead = c - cr
+
+    def mean(x: np.ndarray) -> float:
+        return float(x.mean()) if n else math.nan
+
+    return {
+        "reward": float(reward),
+        "delay_mean": mean(delay),
+        "delay_sum": float(delay.sum()),
+        "lateness_mean": mean(np.maximum(delay, 0)),
+        "late_rate": mean((delay > 0).astype(np.float64)),
+        "leadtime_mean": mean(lead),
+        "leadtime_sum": float(lead.sum()),
+        "wait_mean": mean(asg - cr),
+        "norm_distance": float(distance / loaded.sum()) if n and loaded.sum() > 0 else math.nan,
+        "makespan": float(c.max()) if n else math.nan,
+        "completed": float(n),
+        "steps": float(steps),
+        "truncated": float(bool(truncated)),
+    }
+
+
+def reference_metrics(sim: ReferenceSim) -> dict[str, float]:
+    """§4 metrics of a finished (or truncated) reference episode."""
+    tasks = sim.tasks
+    return episode_metrics(
+        reward=float(sim.reward.sum()),
+        distance=float(sim.distance),
+        start=[t.start for t in tasks],
+        end=[t.end for t in tasks],
+        create=[t.create for t in tasks],
+        deadline=[t.deadline for t in tasks],
+        assign=[t.assign for t in tasks],
+        complete=[t.complete for t in tasks],
+        steps=sim.t,
+        truncated=sim.truncated,
+    )
+
+
+def summarize(per_episode: Sequence[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Per metric: mean, and the 95% confidence interval of the mean over episodes (Student t)."""
+    out: dict[str, dict[str, float]] = {}
+    for name in METRICS:
+        values = np.asarray([ep[name] for ep in per_episode], dtype=np.float64)
+        values = values[~np.isnan(values)]
+        n = values.size
+        if n == 0:
+            out[name] = {"mean": math.nan, "ci95": math.nan, "n": 0}
+            continue
+        mean = float(values.mean())
+        if n > 1:
+            sem = float(values.std(ddof=1) / math.sqrt(n))
+            half = float(stats.t.ppf(0.975, n - 1) * sem)
+        else:
+            half = math.nan
+        out[name] = {"mean": mean, "ci95": half, "n": n}
+    return out
+
+
+def means(per_episode: Sequence[dict[str, float]]) -> dict[str, float]:
+    """Mean of each metric over episodes (NaN episodes left out)."""
+    return {k: v["mean"] for k, v in summarize(per_episode).items()}
