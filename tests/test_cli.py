@@ -1,0 +1,152 @@
+"""The ``fleetbid`` command line (SPEC §8): JSON shape, tables, exit codes, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fleetbid.cli import main
+from fleetbid.sim.metrics import METRICS
+
+SCENARIO = {
+    "grid": [5, 5],
+    "agents": [{"pos": [0, 0], "ability": 0}, {"pos": [4, 4], "ability": 2}],
+    "tasks": [
+        {"id": 7, "start": [1, 0], "end": [3, 0], "create": 0, "deadline": 20, "ability": 0},
+        {"id": 3, "start": [4, 3], "end": [4, 0], "create": 2, "deadline": 9, "ability": 2},
+    ],
+}
+
+
+def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
+    assert main(list(args)) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    return json.loads(last)
+
+
+def test_evaluate__single_dispatcher_json_has_spec_fields(capsys):
+    obj = run_json(
+        capsys, "evaluate", "-d", "greedy", "--agents", "4", "--tasks", "20", "--lookahead", "5",
+        "--queue", "0", "--episodes", "3", "--seed", "1", "--json",
+    )
+    assert obj["scenario"] == "4A20T_K5_N0"
+    assert obj["dispatcher"] == "greedy"
+    assert obj["episodes"] == 3 and obj["seed"] == 1
+    assert set(obj["metrics"]) == set(METRICS)
+    assert len(obj["per_episode"]) == 3
+    assert all(set(ep) == set(METRICS) for ep in obj["per_episode"])
+    assert obj["config"]["lookahead"] == 5 and obj["config"]["max_steps"] == 364
+    mean_lead = sum(ep["leadtime_mean"] for ep in obj["per_episode"]) / 3
+    assert obj["metrics"]["leadtime_mean"] == pytest.approx(mean_lead)
+
+
+def test_evaluate__several_dispatchers_share_seeds(capsys):
+    obj = run_json(
+        capsys, "evaluate", "-d", "hungarian,fifo", "--episodes", "2", "--seed", "5",
+        "--agents", "3", "--tasks", "8", "--json",
+    )
+    assert obj["scenario"] == "3A8T_K5_N0"
+    assert [r["dispatcher"] for r in obj["results"]] == ["hungarian", "fifo"]
+    for r in obj["results"]:
+        assert r["scenario"] == "3A8T_K5_N0" and r["episodes"] == 2 and r["seed"] == 5
+        assert set(r["metrics"]) == set(METRICS)
+    # Same instances for both: every task completes in both, and loaded distance is common,
+    # so completed counts agree per episode.
+    a, b = (r["per_episode"] for r in obj["results"])
+    assert [e["completed"] for e in a] == [e["completed"] for e in b] == [8.0, 8.0]
+
+
+def test_evaluate__same_seed_gives_identical_json(capsys):
+    args = ["evaluate", "-d", "random", "--episodes", "2", "--seed", "9", "--json"]
+    assert run_json(capsys, *args) == run_json(capsys, *args)
+
+
+def test_evaluate__scenario_file_names_the_run_after_the_file(tmp_path, capsys):
+    path = tmp_path / "two_robots.json"
+    path.write_text(json.dumps(SCENARIO))
+    obj = run_json(
+        capsys, "evaluate", "-d", "hungarian", "--scenario", str(path), "--lookahead", "2",
+        "--episodes", "1", "--json",
+    )
+    assert obj["scenario"] == "two_robots.json"
+    assert obj["metrics"]["completed"] == 2.0
+    assert obj["config"]["num_agents"] == 2
+
+
+def test_evaluate__table_and_plot_written(tmp_path, capsys):
+    plot = tmp_path / "cmp.png"
+    save = tmp_path / "cmp.json"
+    assert main(["evaluate", "-d", "fifo,greedy", "--episodes", "2", "--plot", str(plot),
+                 "--save", str(save)]) == 0
+    text = capsys.readouterr().out
+    assert "fifo" in text and "greedy" in text and "lead time" in text
+    assert plot.stat().st_size > 1000
+    assert len(json.loads(save.read_text())["results"]) == 2
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["evaluate", "--lookahead", "0"], "--lookahead: K must be >= 1"),
+        (["evaluate", "--queue", "-1"], "--queue: N must be >= 0"),
+        (["evaluate", "--agents", "0"], "--agents"),
+        (["evaluate", "--episodes", "0"], "--episodes"),
+        (["evaluate", "-d", "nope"], "unknown dispatcher 'nope'"),
+        (["evaluate", "-d", "fifo,fifo"], "listed twice"),
+        (["evaluate", "-d", "dqn"], "needs a trained policy"),
+        (["evaluate", "--agents", "x"], "--agents"),
+        (["evaluate", "--no-such-option"], "No such option"),
+        (["evaluate", "--scenario", "/nonexistent/file.json"], "cannot read"),
+    ],
+)
+def test_cli__bad_input_exits_2_with_one_line(args, needle, capsys):
+    assert main(args) == 2
+    captured = capsys.readouterr()
+    lines = [ln for ln in captured.err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, captured.err
+    assert needle in lines[0]
+    assert "Traceback" not in captured.err
+
+
+@pytest.mark.parametrize(
+    ("mutate", "needle"),
+    [
+        (lambda s: s["tasks"][0].update(start=[9, 0]), "tasks[0].start"),
+        (lambda s: s["tasks"][1].update(end=[4, 3]), "tasks[1].end"),
+        (lambda s: s["tasks"][1].update(id=7), "duplicate id 7"),
+        (lambda s: s["tasks"][0].update(create=-1), "negative time"),
+        (lambda s: s["tasks"][0].update(deadline=0, create=2), "before create"),
+        (lambda s: s["agents"][1].update(ability=0), "no agent has ability 2"),
+    ],
+)
+def test_cli__bad_scenario_exits_2_naming_the_field(tmp_path, capsys, mutate, needle):
+    data = json.loads(json.dumps(SCENARIO))
+    mutate(data)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    assert main(["evaluate", "--scenario", str(path), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "bad.json" in err and needle in err
+
+
+def test_cli__malformed_json_scenario(tmp_path, capsys):
+    path = tmp_path / "broken.json"
+    path.write_text('{"grid": [5, 5],')
+    assert main(["evaluate", "--scenario", str(path)]) == 2
+    assert "invalid JSON at line 1" in capsys.readouterr().err
+
+
+def test_cli__console_script_runs_and_help_works():
+    exe = Path(sys.executable).with_name("fleetbid")
+    proc = subprocess.run([str(exe), "evaluate", "--help"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    assert "--dispatcher" in proc.stdout and "--lookahead" in proc.stdout
+    proc = subprocess.run([str(exe), "evaluate", "--lookahead", "0"], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "fleetbid: error: --lookahead: K must be >= 1, got 0"
