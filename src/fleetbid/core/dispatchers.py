@@ -20,8 +20,16 @@ Dispatcher = Callable[[AuctionView, np.random.Generator], IntArray]
 
 
 def mask_bids(view: AuctionView, bids: IntArray) -> IntArray:
-    """Zero the bids that cannot count: ineligible agents, empty slots, incapable agents."""
-    return np.where(view.biddable(), np.asarray(bids, dtype=np.int64), 0)
+    """Zero the bids that cannot count: ineligible agents, empty slots, incapable agents.
+
+    ``bids`` must be exactly ``A x K``: a broadcastable shape (one row for all agents, one
+    column for all slots) is refused rather than silently spread.
+    """
+    arr = np.asarray(bids, dtype=np.int64)
+    expected = (view.num_agents, view.num_slots)
+    if arr.shape != expected:
+        raise ValueError(f"bids: expected an A x K = {expected} array of levels, got {arr.shape}")
+    return np.where(view.biddable(), arr, 0)
 
 
 def dispatch_round(view: AuctionView, bids: IntArray) -> IntArray:
@@ -58,7 +66,7 @@ def fifo_bids(view: AuctionView, rng: np.random.Generator) -> IntArray:
 
 
 def greedy_bids(view: AuctionView, rng: np.random.Generator) -> IntArray:
-    """Queue order; each task goes to the nearest eligible capable unused agent (lowest index on ties)."""
+    """Queue order; each task to the nearest eligible capable unused agent (ties: lowest index)."""
     ok = view.biddable()
     dist = view.distance_to_start()
     free = np.ones(view.num_agents, dtype=bool)
