@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from fleetbid.core.auction import MAX_LEVEL, NUM_LEVELS, lookahead_auction
+from fleetbid.core.auction import MAX_LEVEL, NUM_LEVELS, _as_levels, lookahead_auction
 from fleetbid.core.types import AuctionView, IntArray
 
 Dispatcher = Callable[[AuctionView, np.random.Generator], IntArray]
@@ -22,10 +22,11 @@ Dispatcher = Callable[[AuctionView, np.random.Generator], IntArray]
 def mask_bids(view: AuctionView, bids: IntArray) -> IntArray:
     """Zero the bids that cannot count: ineligible agents, empty slots, incapable agents.
 
-    ``bids`` must be exactly ``A x K``: a broadcastable shape (one row for all agents, one
-    column for all slots) is refused rather than silently spread.
+    ``bids`` must be exactly ``A x K`` levels ``0 … 10``: a broadcastable shape (one row for
+    all agents, one column for all slots) is refused rather than silently spread, and a bad
+    level is refused even where it would be masked.
     """
-    arr = np.asarray(bids, dtype=np.int64)
+    arr = _as_levels(bids)
     expected = (view.num_agents, view.num_slots)
     if arr.shape != expected:
         raise ValueError(f"bids: expected an A x K = {expected} array of levels, got {arr.shape}")

@@ -39,7 +39,10 @@ SLACK_CLIP = (-1.0, 4.0)
 
 
 def observe(view: AuctionView) -> npt.NDArray[np.float32]:
-    """``(A, K, NUM_FEATURES)`` float32 observations; masked slots have all task features 0."""
+    """``(A, K, NUM_FEATURES)`` float32 observations; empty slots have all task features 0.
+
+    A slot the agent cannot serve keeps its task features; only its mask bit is set.
+    """
     width, height = view.grid
     num_agents, num_slots = view.num_agents, view.num_slots
     sx = float(max(width - 1, 1))
