@@ -17,10 +17,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result  # noqa: E402
-
-from fleetbid.core.dispatchers import DISPATCHERS, dispatch_round  # noqa: E402
-from fleetbid.core.types import AuctionView  # noqa: E402
+from _common import write_result
+from fleetbid.core.dispatchers import DISPATCHERS, dispatch_round
+from fleetbid.core.types import AuctionView
 
 
 def random_view(rng: np.random.Generator, agents: int, slots: int) -> AuctionView:
@@ -68,8 +67,16 @@ def main() -> None:
                 times.append((time.perf_counter() - t0) * 1e3)
             med = float(np.median(times))
             p99 = float(np.percentile(times, 99))
-            rows.append({"dispatcher": name, "agents": agents, "slots": slots,
-                         "median_ms": med, "p99_ms": p99, "rounds": rounds})
+            rows.append(
+                {
+                    "dispatcher": name,
+                    "agents": agents,
+                    "slots": slots,
+                    "median_ms": med,
+                    "p99_ms": p99,
+                    "rounds": rounds,
+                }
+            )
             print(f"{name:<10} {agents:>6} {med:>10.3f} {p99:>9.3f}")
     target = next(r for r in rows if r["dispatcher"] == "hungarian" and r["agents"] == 1000)
     path = write_result(
@@ -79,8 +86,10 @@ def main() -> None:
             "target": {"hungarian_1000x20_p99_ms_below": 10.0, "met": target["p99_ms"] < 10.0},
         },
     )
-    print(f"hungarian 1000 x 20: median {target['median_ms']:.2f} ms, p99 {target['p99_ms']:.2f} ms"
-          f" (target < 10 ms: {'met' if target['p99_ms'] < 10 else 'NOT met'}) -> {path}")
+    print(
+        f"hungarian 1000 x 20: median {target['median_ms']:.2f} ms, p99 {target['p99_ms']:.2f} ms"
+        f" (target < 10 ms: {'met' if target['p99_ms'] < 10 else 'NOT met'}) -> {path}"
+    )
 
 
 if __name__ == "__main__":

@@ -30,8 +30,23 @@ def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
 
 def test_evaluate__single_dispatcher_json_has_spec_fields(capsys):
     obj = run_json(
-        capsys, "evaluate", "-d", "greedy", "--agents", "4", "--tasks", "20", "--lookahead", "5",
-        "--queue", "0", "--episodes", "3", "--seed", "1", "--json",
+        capsys,
+        "evaluate",
+        "-d",
+        "greedy",
+        "--agents",
+        "4",
+        "--tasks",
+        "20",
+        "--lookahead",
+        "5",
+        "--queue",
+        "0",
+        "--episodes",
+        "3",
+        "--seed",
+        "1",
+        "--json",
     )
     assert obj["scenario"] == "4A20T_K5_N0"
     assert obj["dispatcher"] == "greedy"
@@ -46,8 +61,19 @@ def test_evaluate__single_dispatcher_json_has_spec_fields(capsys):
 
 def test_evaluate__several_dispatchers_share_seeds(capsys):
     obj = run_json(
-        capsys, "evaluate", "-d", "hungarian,fifo", "--episodes", "2", "--seed", "5",
-        "--agents", "3", "--tasks", "8", "--json",
+        capsys,
+        "evaluate",
+        "-d",
+        "hungarian,fifo",
+        "--episodes",
+        "2",
+        "--seed",
+        "5",
+        "--agents",
+        "3",
+        "--tasks",
+        "8",
+        "--json",
     )
     assert obj["scenario"] == "3A8T_K5_N0"
     assert [r["dispatcher"] for r in obj["results"]] == ["hungarian", "fifo"]
@@ -69,8 +95,17 @@ def test_evaluate__scenario_file_names_the_run_after_the_file(tmp_path, capsys):
     path = tmp_path / "two_robots.json"
     path.write_text(json.dumps(SCENARIO))
     obj = run_json(
-        capsys, "evaluate", "-d", "hungarian", "--scenario", str(path), "--lookahead", "2",
-        "--episodes", "1", "--json",
+        capsys,
+        "evaluate",
+        "-d",
+        "hungarian",
+        "--scenario",
+        str(path),
+        "--lookahead",
+        "2",
+        "--episodes",
+        "1",
+        "--json",
     )
     assert obj["scenario"] == "two_robots.json"
     assert obj["metrics"]["completed"] == 2.0
@@ -80,8 +115,22 @@ def test_evaluate__scenario_file_names_the_run_after_the_file(tmp_path, capsys):
 def test_evaluate__table_and_plot_written(tmp_path, capsys):
     plot = tmp_path / "cmp.png"
     save = tmp_path / "cmp.json"
-    assert main(["evaluate", "-d", "fifo,greedy", "--episodes", "2", "--plot", str(plot),
-                 "--save", str(save)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "-d",
+                "fifo,greedy",
+                "--episodes",
+                "2",
+                "--plot",
+                str(plot),
+                "--save",
+                str(save),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "fifo" in text and "greedy" in text and "lead time" in text
     assert plot.stat().st_size > 1000
@@ -143,10 +192,13 @@ def test_cli__malformed_json_scenario(tmp_path, capsys):
 
 def test_cli__console_script_runs_and_help_works():
     exe = Path(sys.executable).with_name("fleetbid")
-    proc = subprocess.run([str(exe), "evaluate", "--help"], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [str(exe), "evaluate", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 0
     assert "--dispatcher" in proc.stdout and "--lookahead" in proc.stdout
-    proc = subprocess.run([str(exe), "evaluate", "--lookahead", "0"], capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        [str(exe), "evaluate", "--lookahead", "0"], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip() == "fleetbid: error: --lookahead: K must be >= 1, got 0"

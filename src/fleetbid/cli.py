@@ -137,7 +137,7 @@ def evaluate(
         typer.Option(
             "--dispatcher",
             "-d",
-            help="One dispatcher or a comma-separated list: random, fifo, greedy, hungarian, auction.",
+            help="One dispatcher or a comma list: random, fifo, greedy, hungarian, auction.",
         ),
     ] = "hungarian,greedy,fifo,auction,random",
     agents: Agents = 4,
@@ -149,7 +149,9 @@ def evaluate(
     load: Load = 0.8,
     max_steps: MaxSteps = None,
     scenario: Scenario = None,
-    episodes: Annotated[int, typer.Option("--episodes", "-E", help="Episodes per dispatcher.")] = 100,
+    episodes: Annotated[
+        int, typer.Option("--episodes", "-E", help="Episodes per dispatcher.")
+    ] = 100,
     seed: Seed = 1,
     bound_episodes: Annotated[
         int,
@@ -187,7 +189,9 @@ def evaluate(
     try:
         setup = make_setup(cfg, episodes, seed, _scenario(scenario))
     except ConfigError as exc:
-        raise ConfigError("--episodes" if exc.field == "episodes" else exc.field, exc.reason) from None
+        raise ConfigError(
+            "--episodes" if exc.field == "episodes" else exc.field, exc.reason
+        ) from None
 
     err.print(
         f"fleetbid evaluate: scenario={setup.name} dispatchers={','.join(names)} "
@@ -212,12 +216,15 @@ def evaluate(
     if save is not None:
         save.parent.mkdir(parents=True, exist_ok=True)
         save.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n")
-    per = obj["results"] if "results" in obj else [obj]
+    per = obj.get("results", [obj])
     if plot is not None:
         from fleetbid.experiments.figures import comparison_figure
 
         comparison_figure(
-            f"{setup.name}: {episodes} episodes, seed {seed} (95% CI)", per, plot, obj.get("offline")
+            f"{setup.name}: {episodes} episodes, seed {seed} (95% CI)",
+            per,
+            plot,
+            obj.get("offline"),
         )
     if as_json:
         _print_json(obj)
@@ -246,7 +253,9 @@ def evaluate(
         for col in ("norm. dist.", "travel", "lead time", "late rate"):
             ot.add_column(col, justify="right")
         for name, m in offline["dispatchers_same_episodes"].items():
-            ot.add_row(name, _fmt(m["norm_distance"]), "", _fmt(m["leadtime_mean"]), _fmt(m["late_rate"]))
+            ot.add_row(
+                name, _fmt(m["norm_distance"]), "", _fmt(m["leadtime_mean"]), _fmt(m["late_rate"])
+            )
         up, lo = offline["upper"], offline["lower"]
         ot.add_row(
             "offline solver (upper bound)",
@@ -255,9 +264,7 @@ def evaluate(
             _fmt(up["leadtime_mean"]),
             _fmt(up["late_rate"]),
         )
-        ot.add_row(
-            "lower bound", _fmt(lo["norm_distance"]), _fmt(lo["travel"], digits=1), "", ""
-        )
+        ot.add_row("lower bound", _fmt(lo["norm_distance"]), _fmt(lo["travel"], digits=1), "", "")
         out.print(ot)
     if plot is not None:
         out.print(f"figure: {plot}")
@@ -294,7 +301,8 @@ def bound(
     if inst is None:
         inst = generate(cfg, seed, episode)
     err.print(
-        f"fleetbid bound: scenario={inst.name} seed={seed} episode={episode} time_limit={time_limit}s",
+        f"fleetbid bound: scenario={inst.name} seed={seed} episode={episode} "
+        f"time_limit={time_limit}s",
         highlight=False,
     )
     summary = bound_summary(inst, time_limit)
@@ -320,7 +328,9 @@ def bound(
 
 @app.command()
 def render(
-    dispatcher: Annotated[str, typer.Option("--dispatcher", "-d", help="Classical dispatcher.")] = "hungarian",
+    dispatcher: Annotated[
+        str, typer.Option("--dispatcher", "-d", help="Classical dispatcher.")
+    ] = "hungarian",
     agents: Agents = 4,
     tasks: Tasks = 20,
     lookahead: Lookahead = 5,

@@ -33,9 +33,12 @@ def _as_levels(bids: npt.ArrayLike) -> npt.NDArray[np.int64]:
     arr = np.asarray(bids)
     if arr.ndim != 2:
         raise ValueError(f"bids: expected an A x K array of levels, got shape {arr.shape}")
-    if arr.size and not np.issubdtype(arr.dtype, np.integer):
-        if not np.all(np.equal(np.mod(arr, 1), 0)):
-            raise ValueError("bids: levels must be integers 0..10")
+    if (
+        arr.size
+        and not np.issubdtype(arr.dtype, np.integer)
+        and not np.all(np.equal(np.mod(arr, 1), 0))
+    ):
+        raise ValueError("bids: levels must be integers 0..10")
     levels = arr.astype(np.int64, copy=False)
     if levels.size and (levels.min() < 0 or levels.max() > MAX_LEVEL):
         raise ValueError(

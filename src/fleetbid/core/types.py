@@ -49,7 +49,9 @@ class AuctionView:
 
     def capable(self) -> BoolArray:
         """``(A, K)``: agent can serve the slot's task (``a_j >= r_i``) and the slot is valid."""
-        return (self.agent_ability[:, None] >= self.task_ability[None, :]) & self.slot_valid[None, :]
+        return (self.agent_ability[:, None] >= self.task_ability[None, :]) & self.slot_valid[
+            None, :
+        ]
 
     def biddable(self) -> BoolArray:
         """``(A, K)``: pairs whose bid can count — eligible agent, valid slot, capable agent."""

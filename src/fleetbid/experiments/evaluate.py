@@ -68,7 +68,9 @@ def parse_dispatchers(text: str) -> list[str]:
                 f"{n!r} needs a trained policy (fleetbid train), which this version does not ship",
             )
         if n not in DISPATCHERS:
-            raise ConfigError("--dispatcher", f"unknown dispatcher {n!r} (known: {', '.join(known)})")
+            raise ConfigError(
+                "--dispatcher", f"unknown dispatcher {n!r} (known: {', '.join(known)})"
+            )
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise ConfigError("--dispatcher", f"listed twice: {', '.join(sorted(dup))}")
@@ -205,9 +207,7 @@ def offline_comparison(
         vals = [r[key] for r in rows if r.get(key) is not None and math.isfinite(r[key])]
         return float(np.mean(vals)) if vals else math.nan
 
-    same = {
-        r.dispatcher: {k: mean_of(r.per_episode[:n], k) for k in METRICS} for r in results
-    }
+    same = {r.dispatcher: {k: mean_of(r.per_episode[:n], k) for k in METRICS} for r in results}
     return {
         "episodes": n,
         "time_limit_s": time_limit_s,

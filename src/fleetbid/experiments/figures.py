@@ -9,7 +9,7 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 COMPARISON_METRICS = (
     ("leadtime_mean", "mean lead time [steps]"),
@@ -21,16 +21,23 @@ COMPARISON_METRICS = (
 
 
 def comparison_figure(
-    title: str, results: Sequence[dict[str, Any]], path: str | Path, offline: dict[str, Any] | None = None
+    title: str,
+    results: Sequence[dict[str, Any]],
+    path: str | Path,
+    offline: dict[str, Any] | None = None,
 ) -> Path:
     """Bar chart of §4 metrics with 95% CIs, one bar per dispatcher (``results``: §8 objects)."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     names = [r["dispatcher"] for r in results]
-    fig, axes = plt.subplots(1, len(COMPARISON_METRICS), figsize=(3.2 * len(COMPARISON_METRICS), 3.6))
-    colors = plt.get_cmap("tab10").colors
+    fig, axes = plt.subplots(
+        1, len(COMPARISON_METRICS), figsize=(3.2 * len(COMPARISON_METRICS), 3.6)
+    )
+    colors = [plt.get_cmap("tab10")(i % 10) for i in range(len(names))]
     for ax, (key, label) in zip(axes, COMPARISON_METRICS, strict=True):
-        means = [r["metrics"][key] if r["metrics"][key] is not None else float("nan") for r in results]
+        means = [
+            r["metrics"][key] if r["metrics"][key] is not None else float("nan") for r in results
+        ]
         cis = [r["ci95"][key] if r["ci95"][key] is not None else 0.0 for r in results]
         ax.bar(range(len(names)), means, yerr=cis, capsize=3, color=colors[: len(names)])
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right")

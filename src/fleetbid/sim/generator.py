@@ -23,7 +23,7 @@ ABILITY_STREAM = 2
 
 
 def agent_abilities(cfg: EnvConfig, seed: int) -> np.ndarray:
-    """Default ``j mod 3``; an explicit list; or ``random`` (drawn per seed, fixed over episodes)."""
+    """Default ``j mod 3``; an explicit list; or ``random`` (per seed, fixed over episodes)."""
     if cfg.abilities is None:
         return np.arange(cfg.num_agents, dtype=np.int64) % 3
     if isinstance(cfg.abilities, str):
@@ -43,7 +43,9 @@ def arrival_times(cfg: EnvConfig, rng: np.random.Generator) -> np.ndarray:
     return np.asarray(times, dtype=np.int64)
 
 
-def generate(cfg: EnvConfig, seed: int, episode: int = 0, task_episode: int | None = None) -> Instance:
+def generate(
+    cfg: EnvConfig, seed: int, episode: int = 0, task_episode: int | None = None
+) -> Instance:
     """Episode ``episode`` of ``seed``; ``task_episode`` (if given) fixes the task set instead."""
     te = episode if task_episode is None else task_episode
     abilities = agent_abilities(cfg, seed)
@@ -103,7 +105,10 @@ def _field(obj: Mapping[str, Any], key: str, where: str) -> Any:
 
 
 def instance_from_scenario(data: Any, name: str = "scenario") -> Instance:
-    """Validate a parsed scenario (SPEC §2) and build its instance; ``ConfigError`` names the field."""
+    """Validate a parsed scenario (SPEC §2) and build its instance.
+
+    Raises ``ConfigError`` naming the offending field.
+    """
     if not isinstance(data, Mapping):
         raise ConfigError("scenario", "expected a JSON object with grid, agents and tasks")
     grid = _field(data, "grid", "scenario")
@@ -185,14 +190,18 @@ def load_scenario(path: str | Path) -> Instance:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ConfigError(str(p), f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+        raise ConfigError(
+            str(p), f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
+        ) from None
     try:
         return instance_from_scenario(data, name=p.name)
     except ConfigError as exc:
         raise ConfigError(f"{p.name}: {exc.field}", exc.reason) from None
 
 
-def scenario_config(inst: Instance, lookahead: int, queue: int, max_steps: int | None = None) -> EnvConfig:
+def scenario_config(
+    inst: Instance, lookahead: int, queue: int, max_steps: int | None = None
+) -> EnvConfig:
     """An ``EnvConfig`` matching a scenario's sizes (for horizons and names)."""
     return EnvConfig(
         width=inst.width,

@@ -240,7 +240,7 @@ class ReferenceSim:
                 self.completed += 1
 
     def step(self, bids: IntArray) -> np.ndarray:
-        """Run dispatch, start, move with ``bids`` (``A x K`` levels); returns this step's rewards."""
+        """Dispatch, start and move with ``bids`` (``A x K`` levels); returns the step's rewards."""
         if self.done:
             raise RuntimeError("episode is over")
         reward = np.zeros(len(self.agents))

@@ -90,7 +90,9 @@ class EnvConfig:
                 raise ConfigError(name, reason)
         if isinstance(self.abilities, str):
             if self.abilities != "random":
-                raise ConfigError("abilities", f"expected a list or 'random', got {self.abilities!r}")
+                raise ConfigError(
+                    "abilities", f"expected a list or 'random', got {self.abilities!r}"
+                )
         elif self.abilities is not None:
             if len(self.abilities) != self.num_agents:
                 raise ConfigError(
