@@ -202,3 +202,49 @@ def test_cli__console_script_runs_and_help_works():
     )
     assert proc.returncode == 2
     assert proc.stderr.strip() == "fleetbid: error: --lookahead: K must be >= 1, got 0"
+
+
+def test_bound__json_brackets_the_solver_between_bounds(capsys):
+    obj = run_json(
+        capsys,
+        "bound",
+        "--agents",
+        "3",
+        "--tasks",
+        "6",
+        "--seed",
+        "2",
+        "--time-limit",
+        "0.5",
+        "--json",
+    )
+    assert obj["scenario"] == "3A6T"
+    assert obj["lower"]["travel_lb"] <= obj["upper"]["travel"]
+    assert obj["lower"]["objective_lb"] <= obj["upper"]["objective"]
+
+
+def test_evaluate__bound_episodes_adds_offline_section(capsys):
+    obj = run_json(
+        capsys,
+        "evaluate",
+        "-d",
+        "hungarian,fifo",
+        "--agents",
+        "3",
+        "--tasks",
+        "6",
+        "--episodes",
+        "3",
+        "--bound-episodes",
+        "2",
+        "--bound-time-limit",
+        "0.3",
+        "--json",
+    )
+    off = obj["offline"]
+    assert off["episodes"] == 2
+    assert off["lower"]["norm_distance"] <= off["upper"]["norm_distance"]
+    for name in ("hungarian", "fifo"):
+        assert (
+            off["lower"]["norm_distance"] <= off["dispatchers_same_episodes"][name]["norm_distance"]
+        )

@@ -296,7 +296,7 @@ def bound(
         raise ConfigError("--time-limit", f"must be > 0, got {time_limit}")
     if episode < 0:
         raise ConfigError("--episode", f"must be >= 0, got {episode}")
-    cfg = _config(agents, tasks, 1, 0, width, height, load, None)
+    cfg = _config(agents, tasks, 1, 0, width, height, load, None).with_(name=f"{agents}A{tasks}T")
     inst = _scenario(scenario)
     if inst is None:
         inst = generate(cfg, seed, episode)
@@ -384,6 +384,243 @@ def render(
         episode=episode,
     )
     out.print(f"gif: {info['gif']}  png: {info['png']}  frames: {info['frames']}")
+
+
+# ----------------------------------------------------------------------------- serve, robot, demo
+
+DbUrl = Annotated[
+    str | None,
+    typer.Option(
+        "--db",
+        envvar="FLEETBID_DB",
+        help="Database URL: sqlite:///file.db (default), mysql://…, postgresql://….",
+    ),
+]
+Host = Annotated[str, typer.Option("--host", help="Address of the API and the brokers.")]
+Port = Annotated[int, typer.Option("--port", help="REST API port.")]
+Dispatcher = Annotated[
+    str,
+    typer.Option(
+        "--dispatcher", "-d", help="Server-side bids for robots that cannot bid (a SPEC §5 rule)."
+    ),
+]
+PolicyDir = Annotated[
+    Path | None,
+    typer.Option("--policy", help="Exported DQN policy folder (policy.json + policy.npz)."),
+]
+Tick = Annotated[float, typer.Option("--tick", help="Seconds between auction rounds.")]
+BidWindow = Annotated[float, typer.Option("--bid-window", help="Seconds a round waits for bids.")]
+HeartbeatTimeout = Annotated[
+    float, typer.Option("--heartbeat-timeout", help="Silence [s] after which a robot is offline.")
+]
+MapFile = Annotated[
+    Path | None,
+    typer.Option("--map", help="Map JSON (grid, cell_size, stations); default 10 x 10."),
+]
+StepSeconds = Annotated[
+    float | None,
+    typer.Option("--step-seconds", help="Seconds per clock step (default cell size / speed)."),
+]
+CommandPort = Annotated[
+    int, typer.Option("--command-port", help="Command broker port (robots connect here).")
+]
+TaskPort = Annotated[int, typer.Option("--task-port", help="Task broker port (announcements).")]
+BiddingPort = Annotated[int, typer.Option("--bidding-port", help="Bidding broker port (bids).")]
+Speed = Annotated[float, typer.Option("--speed", help="Robot speed [m/s] (TurtleBot3: 0.26).")]
+
+SETTINGS_FLAGS = {
+    "db": "--db",
+    "host": "--host",
+    "port": "--port",
+    "lookahead": "--lookahead",
+    "queue": "--queue",
+    "dispatcher": "--dispatcher",
+    "policy": "--policy",
+    "tick_s": "--tick",
+    "bid_window_s": "--bid-window",
+    "heartbeat_timeout_s": "--heartbeat-timeout",
+    "map": "--map",
+    "step_s": "--step-seconds",
+    "speed": "--speed",
+    "command_port": "--command-port",
+    "task_port": "--task-port",
+    "bidding_port": "--bidding-port",
+}
+
+
+def _settings(**values: Any) -> Any:
+    from pydantic import ValidationError
+
+    from fleetbid.service.settings import Settings
+
+    values = {k: v for k, v in values.items() if v is not None}
+    try:
+        return Settings(**values)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = str(first["loc"][0]) if first["loc"] else ""
+        msg = str(first["msg"]).removeprefix("Value error, ")
+        if not field and ":" in msg:
+            field, msg = (part.strip() for part in msg.split(":", 1))
+        raise ConfigError(SETTINGS_FLAGS.get(field, field or "settings"), msg) from None
+
+
+@app.command()
+def serve(
+    db: DbUrl = None,
+    host: Host = "127.0.0.1",
+    port: Port = 8000,
+    lookahead: Lookahead = 5,
+    queue: Queue = 0,
+    dispatcher: Dispatcher = "hungarian",
+    policy: PolicyDir = None,
+    tick: Tick = 0.5,
+    bid_window: BidWindow = 0.2,
+    heartbeat_timeout: HeartbeatTimeout = 5.0,
+    map_file: MapFile = None,
+    speed: Speed = 0.26,
+    step_seconds: StepSeconds = None,
+    command_port: CommandPort = 5555,
+    task_port: TaskPort = 5556,
+    bidding_port: BiddingPort = 5557,
+) -> None:
+    """Run the fleet-manager server: REST API, auctioneer, ZeroMQ brokers, database."""
+    from fleetbid.service.fleet import Fleet
+    from fleetbid.service.server import serve as run_server
+
+    settings = _settings(
+        db=db,
+        host=host,
+        port=port,
+        lookahead=lookahead,
+        queue=queue,
+        dispatcher=dispatcher,
+        policy=policy,
+        tick_s=tick,
+        bid_window_s=bid_window,
+        heartbeat_timeout_s=heartbeat_timeout,
+        map=map_file,
+        speed=speed,
+        step_s=step_seconds,
+        command_port=command_port,
+        task_port=task_port,
+        bidding_port=bidding_port,
+    )
+    Fleet._bidder(settings)  # a bad --policy fails here, with one line
+    err.print(
+        f"fleetbid serve: API http://{host}:{port}/api (OpenAPI /docs), "
+        f"command broker tcp://{host}:{command_port}, K={lookahead} N={queue}",
+        highlight=False,
+    )
+    run_server(settings)
+
+
+@app.command()
+def robot(
+    robot_id: Annotated[str, typer.Option("--id", help="Robot id (unique in the fleet).")],
+    server: Annotated[
+        str, typer.Option("--server", help="The server's Command broker, tcp://HOST[:PORT].")
+    ] = "tcp://127.0.0.1:5555",
+    name: Annotated[str, typer.Option("--name", help="Display name.")] = "",
+    ability: Annotated[int, typer.Option("--ability", help="Ability level 0, 1 or 2.")] = 0,
+    position: Annotated[
+        str, typer.Option("--position", help="Start cell X,Y of the simulated robot.")
+    ] = "0,0",
+    policy: PolicyDir = None,
+    bidder: Annotated[
+        str, typer.Option("--bidder", help="Bid rule when no --policy (a SPEC §5 name).")
+    ] = "auction",
+    server_bids: Annotated[
+        bool, typer.Option("--server-bids", help="Do not bid on board; the server bids for it.")
+    ] = False,
+    driver: Annotated[str, typer.Option("--driver", help="Motion backend (sim).")] = "sim",
+    speed: Speed = 0.26,
+    cell_size: Annotated[float, typer.Option("--cell-size", help="Cell size [m].")] = 1.0,
+    heartbeat: Annotated[float, typer.Option("--heartbeat", help="Heartbeat period [s].")] = 1.0,
+    seed: Seed = 0,
+) -> None:
+    """Run one robot agent: Controller, Receiver, Bid Generator and Driver."""
+    from fleetbid.robot.controller import RobotConfig, run_robot
+
+    try:
+        px, py = (float(v) for v in position.split(","))
+    except ValueError:
+        raise ConfigError("--position", f"expected X,Y, got {position!r}") from None
+    cfg = RobotConfig(
+        id=robot_id,
+        server=server,
+        name=name,
+        ability=ability,
+        position=(px, py),
+        policy=policy,
+        bidder=bidder,
+        server_bids=server_bids,
+        driver=driver,
+        speed=speed,
+        cell_size=cell_size,
+        heartbeat_s=heartbeat,
+        seed=seed,
+    )
+    from fleetbid.robot.bid_generator import load_bidder
+
+    load_bidder(cfg.bidder, cfg.policy)  # a bad --policy or --bidder fails here, with one line
+    err.print(f"fleetbid robot: {robot_id} -> {cfg.server} (seed {seed})", highlight=False)
+    run_robot(cfg)
+
+
+@app.command()
+def demo(
+    robots: Annotated[int, typer.Option("--robots", help="Simulated robot agents.")] = 4,
+    tasks_per_minute: Annotated[
+        float | None,
+        typer.Option(
+            "--tasks-per-minute", help="Task arrivals (default: SPEC §2 load 0.8; 0 = off)."
+        ),
+    ] = None,
+    seed: Seed = 1,
+    db: DbUrl = None,
+    host: Host = "127.0.0.1",
+    port: Port = 8000,
+    lookahead: Lookahead = 5,
+    queue: Queue = 0,
+    dispatcher: Dispatcher = "hungarian",
+    policy: PolicyDir = None,
+    tick: Tick = 0.5,
+    bid_window: BidWindow = 0.2,
+    heartbeat_timeout: HeartbeatTimeout = 5.0,
+    map_file: MapFile = None,
+    speed: Speed = 0.26,
+    step_seconds: StepSeconds = None,
+    command_port: CommandPort = 5555,
+    task_port: TaskPort = 5556,
+    bidding_port: BiddingPort = 5557,
+) -> None:
+    """Server on SQLite + N robot agents + a SPEC §2 task generator, with a live metrics line."""
+    import tempfile
+
+    from fleetbid.service.demo import run_demo
+
+    if db is None:
+        db = f"sqlite:///{Path(tempfile.mkdtemp(prefix='fleetbid-demo-')) / 'fleetbid.db'}"
+    settings = _settings(
+        db=db,
+        host=host,
+        port=port,
+        lookahead=lookahead,
+        queue=queue,
+        dispatcher=dispatcher,
+        policy=policy,
+        tick_s=tick,
+        bid_window_s=bid_window,
+        heartbeat_timeout_s=heartbeat_timeout,
+        map=map_file,
+        speed=speed,
+        step_s=step_seconds,
+        command_port=command_port,
+        task_port=task_port,
+        bidding_port=bidding_port,
+    )
+    run_demo(settings, robots, tasks_per_minute, seed, speed)
 
 
 # ----------------------------------------------------------------------------- entry point
