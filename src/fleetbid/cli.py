@@ -506,7 +506,10 @@ def serve(
         task_port=task_port,
         bidding_port=bidding_port,
     )
-    Fleet._bidder(settings)  # a bad --policy fails here, with one line
+    from fleetbid.service.db.session import normalize_url
+
+    normalize_url(settings.db)  # a bad --db or --policy fails here, with one line
+    Fleet._bidder(settings)
     err.print(
         f"fleetbid serve: API http://{host}:{port}/api (OpenAPI /docs), "
         f"command broker tcp://{host}:{command_port}, K={lookahead} N={queue}",

@@ -1,0 +1,340 @@
+"""Controller: the robot agent's connection and lifecycle (the report's AMR Controller).
+
+It connects a DEALER (identity = robot id) to the server's Command broker, registers, and
+then sends a heartbeat (position, battery, status, odometer, held task ids) every
+``heartbeat_s``. When the server stops answering for ``3 × heartbeat_s`` — a network cut or a
+server restart — it registers again with exponential back-off (0.5 s doubling to 10 s); the
+``registered`` reply carries the tasks the server has it hold, so nothing is lost or doubled.
+Task progress reports are resent until the server acknowledges them.
+
+It wires the Receiver (bids, on the Task and Bidding brokers) and the Driver (motion), and
+runs everything in one thread: ZeroMQ sockets are not thread-safe, and one loop keeps the
+order of events plain.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import zmq
+
+from fleetbid.robot.backend import MotionBackend, SimBackend
+from fleetbid.robot.bid_generator import load_bidder
+from fleetbid.robot.driver import Driver
+from fleetbid.robot.receiver import Receiver
+from fleetbid.service import protocol
+from fleetbid.sim.types import ConfigError
+
+log = logging.getLogger("fleetbid.robot")
+
+BACKOFF_MIN_S = 0.5
+BACKOFF_MAX_S = 10.0
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Everything ``fleetbid robot`` can be told."""
+
+    id: str
+    server: str = "tcp://127.0.0.1:5555"  # the Command broker
+    name: str = ""
+    ability: int = 0
+    position: tuple[float, float] = (0.0, 0.0)
+    policy: Path | None = None  # exported DQN policy; None: the auction rule
+    bidder: str = "auction"
+    server_bids: bool = False  # a robot that cannot bid: the server bids for it
+    driver: str = "sim"
+    speed: float = 0.26  # m/s (TurtleBot3)
+    cell_size: float = 1.0  # m
+    heartbeat_s: float = 1.0
+    seed: int = 0
+    parent_pid: int | None = None  # stop when this process is gone (agents a demo started)
+    log_level: str = "INFO"
+
+    def __post_init__(self) -> None:
+        if not self.id or len(self.id) > 64:
+            raise ConfigError("--id", "must be 1 to 64 characters")
+        if not self.server.startswith(("tcp://", "ipc://", "inproc://")):
+            raise ConfigError("--server", f"expected tcp://HOST:PORT, got {self.server!r}")
+        if self.server.startswith("tcp://") and ":" not in self.server[len("tcp://") :]:
+            object.__setattr__(self, "server", f"{self.server}:5555")
+        if self.ability not in (0, 1, 2):
+            raise ConfigError("--ability", f"must be 0, 1 or 2, got {self.ability}")
+        if self.driver != "sim":
+            raise ConfigError("--driver", f"unknown driver {self.driver!r} (known: sim)")
+        if self.speed <= 0:
+            raise ConfigError("--speed", f"must be > 0, got {self.speed}")
+        if self.cell_size <= 0:
+            raise ConfigError("--cell-size", f"must be > 0, got {self.cell_size}")
+        if self.heartbeat_s <= 0:
+            raise ConfigError("--heartbeat", f"must be > 0, got {self.heartbeat_s}")
+
+
+class Controller:
+    def __init__(self, cfg: RobotConfig, backend: MotionBackend | None = None) -> None:
+        self.cfg = cfg
+        self.backend = backend or SimBackend(cfg.position, cfg.speed, cfg.cell_size)
+        self.bidder = load_bidder(cfg.bidder, cfg.policy)
+        self.driver = Driver(self.backend)
+        self.receiver = Receiver(cfg.id, cfg.ability, self.bidder, cfg.seed)
+        self.registered = False
+        self.removed = False
+        self.heartbeat_s = cfg.heartbeat_s
+        self.odometer = 0.0
+        self.unacked: dict[tuple[str, str], protocol.TaskUpdate] = {}
+        self.completed: list[str] = []
+        self.broadcasts = 0  # valid messages heard on the Task broker
+        self._last_pos = self.backend.position()
+        self._stop = threading.Event()
+        self._ctx: zmq.Context[zmq.Socket[bytes]] | None = None
+        self._cmd: zmq.Socket[bytes] | None = None
+        self._sub: zmq.Socket[bytes] | None = None
+        self._push: zmq.Socket[bytes] | None = None
+        self._endpoints: tuple[str, str] | None = None
+
+    # ------------------------------------------------------------------ sockets
+
+    def _open(self) -> None:
+        self._ctx = zmq.Context()
+        cmd = self._ctx.socket(zmq.DEALER)
+        cmd.setsockopt(zmq.IDENTITY, self.cfg.id.encode())
+        cmd.setsockopt(zmq.LINGER, 0)
+        cmd.setsockopt(zmq.IMMEDIATE, 1)
+        cmd.setsockopt(zmq.RECONNECT_IVL, int(BACKOFF_MIN_S * 1000))
+        cmd.setsockopt(zmq.RECONNECT_IVL_MAX, int(BACKOFF_MAX_S * 1000))
+        cmd.connect(self.cfg.server)
+        self._cmd = cmd
+
+    def _connect_brokers(self, task_ep: str, bidding_ep: str) -> None:
+        if self._endpoints == (task_ep, bidding_ep):
+            return
+        assert self._ctx is not None
+        for sock in (self._sub, self._push):
+            if sock is not None:
+                sock.close(0)
+        sub = self._ctx.socket(zmq.SUB)
+        sub.setsockopt(zmq.LINGER, 0)
+        sub.setsockopt(zmq.SUBSCRIBE, b"")
+        sub.connect(task_ep)
+        push = self._ctx.socket(zmq.PUSH)
+        push.setsockopt(zmq.LINGER, 0)
+        push.setsockopt(zmq.IMMEDIATE, 1)
+        push.connect(bidding_ep)
+        self._sub, self._push = sub, push
+        self._endpoints = (task_ep, bidding_ep)
+
+    def _close(self) -> None:
+        for sock in (self._cmd, self._sub, self._push):
+            if sock is not None:
+                sock.close(0)
+        if self._ctx is not None:
+            self._ctx.term()
+        self._cmd = self._sub = self._push = None
+        self._ctx = None
+        self._endpoints = None
+
+    def _send(self, msg: protocol.BaseModel) -> None:
+        if self._cmd is None:
+            return
+        # Not connected: dropped; heartbeats and unacknowledged reports are sent again.
+        with contextlib.suppress(zmq.Again):
+            self._cmd.send(protocol.encode(msg), zmq.NOBLOCK)
+
+    # ------------------------------------------------------------------ messages
+
+    def _status(self) -> str:
+        return "paused" if self.driver.paused else ("busy" if self.driver.busy else "idle")
+
+    def _register(self) -> None:
+        pos = self.backend.position()
+        self._send(
+            protocol.Register(
+                robot=self.cfg.id,
+                name=self.cfg.name or self.cfg.id,
+                ability=self.cfg.ability,
+                position=pos,
+                battery=self.backend.battery(),
+                bidder="server" if self.cfg.server_bids else "robot",
+            )
+        )
+
+    def _heartbeat(self) -> None:
+        self._send(
+            protocol.Heartbeat(
+                robot=self.cfg.id,
+                position=self.backend.position(),
+                battery=self.backend.battery(),
+                status=self._status(),  # type: ignore[arg-type]
+                distance=self.odometer,
+                tasks=self.driver.held_ids,
+            )
+        )
+        for update in list(self.unacked.values()):
+            self._send(update)
+
+    def _on_command(self, frame: bytes) -> None:
+        try:
+            msg = protocol.parse_server_message(frame)
+        except protocol.BadMessage as exc:
+            log.warning("dropped a message from the server (%s)", exc)
+            return
+        if isinstance(msg, protocol.Registered):
+            self.registered = True
+            self.heartbeat_s = min(self.cfg.heartbeat_s, msg.heartbeat_s)
+            self._connect_brokers(msg.task_endpoint, msg.bidding_endpoint)
+            self.driver.sync(list(msg.tasks))
+            if msg.paused:
+                self.driver.pause()
+            else:
+                self.driver.resume()
+            log.info("%s: registered, holding %d task(s)", self.cfg.id, len(msg.tasks))
+        elif isinstance(msg, protocol.Assign):
+            log.info(
+                "%s: assigned %s %s -> %s", self.cfg.id, msg.task.id, msg.task.start, msg.task.end
+            )
+            self.driver.assign(msg.task)
+        elif isinstance(msg, protocol.Cancel):
+            log.info("%s: drop %s (%s)", self.cfg.id, msg.task, msg.reason)
+            self.driver.cancel(msg.task)
+        elif isinstance(msg, protocol.Sync):
+            self.driver.sync(list(msg.tasks))
+            if msg.paused:
+                self.driver.pause()
+        elif isinstance(msg, protocol.Pause):
+            self.driver.pause()
+        elif isinstance(msg, protocol.Resume):
+            self.driver.resume()
+        elif isinstance(msg, protocol.UpdateAck):
+            self.unacked.pop((msg.task, msg.event), None)
+        elif isinstance(msg, protocol.Error):
+            if msg.reregister:
+                self.registered = False
+            else:
+                log.warning("%s: %s; stopping", self.cfg.id, msg.reason)
+                self.removed = True
+                self._stop.set()
+
+    def _on_broadcast(self, frame: bytes) -> None:
+        try:
+            msg = protocol.parse_server_message(frame)
+        except protocol.BadMessage as exc:
+            log.warning("dropped a broadcast (%s)", exc)
+            return
+        self.broadcasts += 1
+        if isinstance(msg, protocol.Announce):
+            if not self.registered or self.cfg.server_bids or self.driver.paused:
+                return
+            bid = self.receiver.on_announce(
+                msg, self.driver.effective_position(), len(self.driver.tasks)
+            )
+            if bid is not None and self._push is not None:
+                with contextlib.suppress(zmq.Again):
+                    self._push.send(protocol.encode(bid), zmq.NOBLOCK)
+        elif isinstance(msg, protocol.Result):
+            self.receiver.on_result(msg)
+
+    # ------------------------------------------------------------------ the loop
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> None:
+        """Run until :meth:`stop` (or removal by the server)."""
+        self._open()
+        backoff = BACKOFF_MIN_S
+        now = time.monotonic()
+        next_register = now
+        next_heartbeat = now
+        last_heard = now
+        next_parent_check = now + 1.0
+        try:
+            while not self._stop.is_set():
+                poller = zmq.Poller()
+                assert self._cmd is not None
+                poller.register(self._cmd, zmq.POLLIN)
+                if self._sub is not None:
+                    poller.register(self._sub, zmq.POLLIN)
+                events = dict(poller.poll(10))
+                if self._cmd in events:
+                    while True:
+                        try:
+                            frame = self._cmd.recv(zmq.NOBLOCK)
+                        except zmq.Again:
+                            break
+                        last_heard = time.monotonic()
+                        was = self.registered
+                        self._on_command(frame)
+                        if self.registered and not was:
+                            backoff = BACKOFF_MIN_S
+                            next_heartbeat = time.monotonic()
+                if self._sub is not None and self._sub in events:
+                    while True:
+                        try:
+                            frame = self._sub.recv(zmq.NOBLOCK)
+                        except zmq.Again:
+                            break
+                        self._on_broadcast(frame)
+                self._drive()
+                now = time.monotonic()
+                if self.registered:
+                    if now - last_heard > 3 * self.heartbeat_s:
+                        log.warning("%s: server silent; registering again", self.cfg.id)
+                        self.registered = False
+                        next_register = now
+                    elif now >= next_heartbeat:
+                        self._heartbeat()
+                        next_heartbeat = now + self.heartbeat_s
+                if self.cfg.parent_pid is not None and now >= next_parent_check:
+                    next_parent_check = now + 1.0
+                    if os.getppid() != self.cfg.parent_pid:
+                        log.warning(
+                            "%s: the process that started it is gone; stopping", self.cfg.id
+                        )
+                        break
+                if not self.registered and now >= next_register:
+                    self._register()
+                    next_register = now + backoff
+                    backoff = min(backoff * 2, BACKOFF_MAX_S)
+        finally:
+            self.backend.stop()
+            self._close()
+
+    def _drive(self) -> None:
+        for task_id, event in self.driver.step():
+            log.info("%s: %s %s", self.cfg.id, event, task_id)
+            update = protocol.TaskUpdate(
+                robot=self.cfg.id,
+                task=task_id,
+                event=event,  # type: ignore[arg-type]
+                position=self.backend.position(),
+            )
+            self.unacked[(task_id, event)] = update
+            self._send(update)
+            if event == "completed":
+                self.completed.append(task_id)
+        pos = self.backend.position()
+        self.odometer += abs(pos[0] - self._last_pos[0]) + abs(pos[1] - self._last_pos[1])
+        self._last_pos = pos
+
+
+def run_robot(cfg: RobotConfig) -> None:
+    """Run one robot agent in this process until SIGINT or SIGTERM."""
+    import signal
+
+    logging.basicConfig(
+        level=cfg.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    controller = Controller(cfg)
+
+    def _term(_signum: int, _frame: object) -> None:
+        controller.stop()
+
+    signal.signal(signal.SIGTERM, _term)
+    signal.signal(signal.SIGINT, _term)
+    controller.run()

@@ -1,0 +1,86 @@
+"""Receiver: bids for one task at a time and moves to the next when outbid.
+
+On each round announcement it builds the robot's own one-row :class:`AuctionView` (effective
+position, ability, tasks held, the look-ahead set), asks the Bid Generator for levels, masks
+them as SPEC §3 says and keeps only its best (the look-ahead rule, earliest task on ties): that
+one bid is sent. When the result shows the task went to another robot, the Receiver is
+"outbid" and bids on its best remaining task in the next round. Because the server applies
+the same rule to what it receives, the awards equal ``lookahead_auction`` on the full bids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleetbid.core.auction import apply_lookahead_rule
+from fleetbid.core.dispatchers import Dispatcher, mask_bids
+from fleetbid.core.types import AuctionView
+from fleetbid.service import protocol
+
+
+@dataclass
+class Outcome:
+    round: int
+    task: str | None
+    level: int
+    won: bool | None = None  # None until the result is known
+
+
+class Receiver:
+    def __init__(self, robot_id: str, ability: int, bidder: Dispatcher, seed: int = 0) -> None:
+        self.robot_id = robot_id
+        self.ability = ability
+        self.bidder = bidder
+        self.rng = np.random.default_rng(seed)
+        self.last: Outcome | None = None
+        self.won = 0
+        self.outbid = 0
+
+    def view(self, msg: protocol.Announce, position: tuple[int, int], held: int) -> AuctionView:
+        k = len(msg.tasks)
+        return AuctionView(
+            grid=msg.grid,
+            t=msg.t,
+            queue_capacity=msg.queue,
+            agent_pos=np.asarray([position], dtype=np.int64),
+            agent_ability=np.asarray([self.ability], dtype=np.int64),
+            agent_held=np.asarray([held], dtype=np.int64),
+            agent_eligible=np.asarray([held < msg.queue + 1]),
+            slot_valid=np.ones(k, dtype=bool),
+            task_start=np.asarray([t.start for t in msg.tasks], dtype=np.int64).reshape(k, 2),
+            task_end=np.asarray([t.end for t in msg.tasks], dtype=np.int64).reshape(k, 2),
+            task_ability=np.asarray([t.ability for t in msg.tasks], dtype=np.int64),
+            task_deadline=np.asarray([t.deadline for t in msg.tasks], dtype=np.int64),
+            task_create=np.asarray([t.create for t in msg.tasks], dtype=np.int64),
+            max_steps=msg.horizon,
+        )
+
+    def on_announce(
+        self, msg: protocol.Announce, position: tuple[int, int], held: int
+    ) -> protocol.BidMsg | None:
+        """The one bid to send for this round, or ``None`` (ineligible, nothing servable)."""
+        if not msg.tasks or held >= msg.queue + 1:
+            return None
+        view = self.view(msg, position, held)
+        kept = apply_lookahead_rule(mask_bids(view, self.bidder(view, self.rng)))[0]
+        k = int(np.argmax(kept))
+        if kept[k] == 0:
+            return None
+        task = msg.tasks[k].id
+        self.last = Outcome(msg.round, task, int(kept[k]))
+        return protocol.BidMsg(
+            robot=self.robot_id,
+            round=msg.round,
+            bids=[protocol.BidEntry(task=task, level=int(kept[k]))],
+        )
+
+    def on_result(self, msg: protocol.Result) -> None:
+        if self.last is None or self.last.round != msg.round or self.last.task is None:
+            return
+        self.last.won = msg.awards.get(self.last.task) == self.robot_id
+        if self.last.won:
+            self.won += 1
+        else:
+            self.outbid += 1  # next round: the best of what is left

@@ -1,0 +1,1 @@
+"""The REST API of SPEC §9 (FastAPI; OpenAPI at ``/docs``)."""

@@ -1,0 +1,105 @@
+"""Auctioneer, metrics, health and map routes."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response, status
+from sqlalchemy import text
+
+from fleetbid import __version__
+from fleetbid.service import robots
+from fleetbid.service.api.deps import FleetDep
+from fleetbid.service.auctioneer import recent_rounds
+from fleetbid.service.db.session import current_revision
+from fleetbid.service.metrics import live_metrics
+from fleetbid.service.schemas import (
+    AuctioneerPublic,
+    AuctioneerUpdate,
+    BrokerHealth,
+    DatabaseHealth,
+    HealthPublic,
+    MapPublic,
+    MetricsPublic,
+    RoundPublic,
+)
+
+router = APIRouter(tags=["system"])
+
+
+@router.get("/auctioneer", response_model=AuctioneerPublic)
+def get_auctioneer(fleet: FleetDep) -> AuctioneerPublic:
+    return fleet.auctioneer.public()
+
+
+@router.patch("/auctioneer", response_model=AuctioneerPublic)
+def update_auctioneer(fleet: FleetDep, body: AuctioneerUpdate) -> AuctioneerPublic:
+    """Change K, N, the tick or the bid window, or pause the auctioneer, at run time."""
+    for key, value in body.model_dump(exclude_none=True).items():
+        setattr(fleet.run, key, value)
+    fleet.save_run_config()
+    return fleet.auctioneer.public()
+
+
+@router.post(
+    "/auctioneer/round",
+    response_model=RoundPublic,
+    responses={204: {"description": "Nothing to dispatch"}},
+)
+def run_round(fleet: FleetDep) -> RoundPublic | Response:
+    """Run one round now (204 when there is nothing to dispatch)."""
+    rnd = fleet.auctioneer.run_round()
+    if rnd is None:
+        return Response(status_code=status.HTTP_204_NO_CONTENT)
+    return rnd
+
+
+@router.get("/rounds", response_model=list[RoundPublic])
+def list_rounds(
+    fleet: FleetDep, limit: Annotated[int, Query(ge=1, le=10000)] = 100
+) -> list[RoundPublic]:
+    """The newest rounds first, with their awards and durations."""
+    return recent_rounds(fleet, limit)
+
+
+@router.get("/metrics", response_model=MetricsPublic)
+def metrics(fleet: FleetDep) -> MetricsPublic:
+    """SPEC §4 over the completed tasks, live, in steps of the service clock."""
+    return live_metrics(fleet)
+
+
+@router.get("/map", response_model=MapPublic)
+def get_map(fleet: FleetDep) -> MapPublic:
+    return MapPublic.model_validate(fleet.world.to_json())
+
+
+@router.get("/health", response_model=HealthPublic)
+def health(fleet: FleetDep, response: Response) -> HealthPublic:
+    """Liveness and the state of database and brokers (503 when the database does not answer)."""
+    url = fleet.engine.url
+    db = DatabaseHealth(
+        ok=True,
+        url=url.render_as_string(hide_password=True),
+        dialect=url.get_backend_name(),
+        revision=None,
+    )
+    online = 0
+    try:
+        with fleet.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+        db.revision = current_revision(fleet.engine)
+        online = robots.online_count(fleet)
+    except Exception as exc:
+        db.ok = False
+        db.error = str(exc).splitlines()[0][:200]
+    ok = db.ok and fleet.brokers.running
+    if not ok:
+        response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
+    return HealthPublic(
+        status="ok" if ok else "degraded",
+        version=__version__,
+        database=db,
+        brokers=BrokerHealth.model_validate(fleet.brokers.health()),
+        auctioneer=fleet.auctioneer.public(),
+        robots_online=online,
+    )

@@ -1,0 +1,400 @@
+"""Auctioneer: the SPEC §3 dispatch round on the live state, every ``tick_s`` seconds.
+
+A round:
+
+1. takes the first K queued tasks (queue order: creation, then arrival) and the eligible
+   robots (online, not paused, holding fewer than N + 1 tasks), in registration order — the
+   agent index that breaks ties;
+2. if some of them bid on board, announces the look-ahead set on the Task broker and waits
+   ``bid_window_s`` for their bids on the Bidding broker; robots that cannot bid get bids from
+   the server-side bidder (any SPEC §5 dispatcher, or an exported policy);
+3. runs :func:`fleetbid.core.dispatch_round` — the mask and the one award rule of
+   :func:`fleetbid.core.lookahead_auction` — and stores the round, the bids that counted (each
+   robot's kept bid under the look-ahead rule) and the awards; winners are told on the
+   Command broker and everyone learns the result on the Task broker.
+
+``duration_ms`` of a round is the server's own work (state, bids, award, storage), without
+the bid window.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
+
+import numpy as np
+from sqlalchemy import Table, func, insert, select, update
+from sqlalchemy.orm import Session
+
+from fleetbid.core.auction import apply_lookahead_rule
+from fleetbid.core.dispatchers import dispatch_round, mask_bids
+from fleetbid.core.types import AuctionView
+from fleetbid.service import protocol
+from fleetbid.service.db.models import AMR, BUSY, HELD_STATES, IDLE, QUEUED, AuctionRound, Bid, Task
+from fleetbid.service.robots import sweep_offline
+from fleetbid.service.schemas import AuctioneerPublic, AwardPublic, RoundPublic
+from fleetbid.service.tasks import award_many, iso, task_info
+
+if TYPE_CHECKING:
+    from fleetbid.service.fleet import Fleet
+
+log = logging.getLogger("fleetbid.service.auctioneer")
+
+
+@dataclass
+class OpenRound:
+    id: int
+    tasks: list[str]
+    bids: dict[str, list[protocol.BidEntry]] = field(default_factory=dict)
+
+
+@dataclass
+class LiveState:
+    """The eligible robots and the look-ahead set, as the arrays of an ``AuctionView``."""
+
+    robot_ids: list[str]
+    bidder: list[str]  # "robot" or "server", per robot
+    task_ids: list[str]
+    view: AuctionView
+    next_order: list[int]  # per robot: the hold order a new task gets (tail of its queue)
+
+
+def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
+    run = fleet.run
+    tasks = s.execute(
+        select(
+            Task.id,
+            Task.start_x,
+            Task.start_y,
+            Task.end_x,
+            Task.end_y,
+            Task.ability,
+            Task.deadline,
+            Task.create_at,
+        )
+        .where(Task.status == QUEUED)
+        .order_by(Task.create_at, Task.seq)
+        .limit(run.lookahead)
+    ).all()
+    if not tasks:
+        return None
+    robots = s.execute(
+        select(AMR.id, AMR.ability, AMR.x, AMR.y, AMR.bidder)
+        .where(AMR.status.in_((IDLE, BUSY)), AMR.paused.is_(False))
+        .order_by(AMR.seq)
+    ).all()
+    if not robots:
+        return None
+    held_n: dict[str, int] = {}
+    last_end: dict[str, tuple[int, int]] = {}
+    last_order: dict[str, int] = {}
+    for h in s.execute(
+        select(Task.robot_id, Task.end_x, Task.end_y, Task.hold_order)
+        .where(Task.status.in_(HELD_STATES))
+        .order_by(Task.hold_order, Task.seq)
+    ):
+        rid = str(h.robot_id)
+        held_n[rid] = held_n.get(rid, 0) + 1
+        last_end[rid] = (h.end_x, h.end_y)
+        last_order[rid] = max(last_order.get(rid, 0), h.hold_order or 0)
+    cap = run.queue + 1
+    robots = [r for r in robots if held_n.get(r.id, 0) < cap]
+    if not robots:
+        return None
+    a, k = len(robots), len(tasks)
+    pos = np.empty((a, 2), dtype=np.int64)
+    for j, r in enumerate(robots):
+        pos[j] = last_end.get(r.id, (round(r.x), round(r.y)))
+    t = int(fleet.steps(now))
+    view = AuctionView(
+        grid=fleet.world.grid,
+        t=t,
+        queue_capacity=run.queue,
+        agent_pos=pos,
+        agent_ability=np.fromiter((r.ability for r in robots), dtype=np.int64, count=a),
+        agent_held=np.fromiter((held_n.get(r.id, 0) for r in robots), dtype=np.int64, count=a),
+        agent_eligible=np.ones(a, dtype=bool),
+        slot_valid=np.ones(k, dtype=bool),
+        task_start=np.asarray([(x.start_x, x.start_y) for x in tasks], dtype=np.int64).reshape(
+            k, 2
+        ),
+        task_end=np.asarray([(x.end_x, x.end_y) for x in tasks], dtype=np.int64).reshape(k, 2),
+        task_ability=np.asarray([x.ability for x in tasks], dtype=np.int64),
+        task_deadline=np.asarray([round(fleet.steps(x.deadline)) for x in tasks], dtype=np.int64),
+        task_create=np.asarray([int(fleet.steps(x.create_at)) for x in tasks], dtype=np.int64),
+        max_steps=fleet.settings.horizon,
+    )
+    return LiveState(
+        [r.id for r in robots],
+        [r.bidder for r in robots],
+        [x.id for x in tasks],
+        view,
+        [last_order.get(r.id, 0) + 1 for r in robots],
+    )
+
+
+def _info(view: AuctionView, state: LiveState, k: int) -> protocol.TaskInfo:
+    return protocol.TaskInfo(
+        id=state.task_ids[k],
+        start=(int(view.task_start[k, 0]), int(view.task_start[k, 1])),
+        end=(int(view.task_end[k, 0]), int(view.task_end[k, 1])),
+        ability=int(view.task_ability[k]),
+        deadline=int(view.task_deadline[k]),
+        create=int(view.task_create[k]),
+    )
+
+
+def sub_view(view: AuctionView, rows: np.ndarray) -> AuctionView:
+    """The view restricted to some agents (the robots the server bids for)."""
+    return AuctionView(
+        grid=view.grid,
+        t=view.t,
+        queue_capacity=view.queue_capacity,
+        agent_pos=view.agent_pos[rows],
+        agent_ability=view.agent_ability[rows],
+        agent_held=view.agent_held[rows],
+        agent_eligible=view.agent_eligible[rows],
+        slot_valid=view.slot_valid,
+        task_start=view.task_start,
+        task_end=view.task_end,
+        task_ability=view.task_ability,
+        task_deadline=view.task_deadline,
+        task_create=view.task_create,
+        max_steps=view.max_steps,
+    )
+
+
+class Auctioneer:
+    def __init__(self, fleet: Fleet) -> None:
+        self.fleet = fleet
+        self.rng = np.random.default_rng(fleet.settings.seed)
+        self.late_bids = 0
+        self._bid_lock = threading.Lock()
+        self._open: OpenRound | None = None
+        self._next_id = 1
+        self._stop = threading.Event()
+        self._round_lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        with self.fleet.session() as s:
+            self._next_id = (s.scalar(select(func.max(AuctionRound.id))) or 0) + 1
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="fleetbid-auctioneer", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            try:
+                gone = sweep_offline(self.fleet)
+                if gone:
+                    log.warning("robots offline (heartbeat timeout): %s", ", ".join(gone))
+                if not self.fleet.run.paused:
+                    self.run_round()
+            except Exception:
+                log.exception("auctioneer: round failed")
+            self._stop.wait(max(0.0, self.fleet.run.tick_s - (time.monotonic() - t0)))
+
+    # ------------------------------------------------------------------ bids from robots
+
+    def receive_bid(self, msg: protocol.BidMsg) -> bool:
+        """Keep a robot's bids for the open round; ``False`` for a late or stray bid."""
+        with self._bid_lock:
+            if self._open is None or msg.round != self._open.id:
+                self.late_bids += 1
+                return False
+            self._open.bids[msg.robot] = list(msg.bids)
+            return True
+
+    # ------------------------------------------------------------------ a round
+
+    def run_round(self, wait: bool = True) -> RoundPublic | None:
+        """One dispatch round now; ``None`` when there is nothing to dispatch."""
+        with self._round_lock:
+            return self._round(wait)
+
+    def _round(self, wait: bool) -> RoundPublic | None:
+        fleet = self.fleet
+        round_id = self._next_id
+        window = fleet.run.bid_window_s
+        if wait and window > 0:
+            with fleet.session() as s:
+                state = _live_state(fleet, s, fleet.now())
+                if state is None:
+                    return None
+                if "robot" in state.bidder:
+                    infos = [
+                        task_info(fleet, t)
+                        for t in s.scalars(select(Task).where(Task.id.in_(state.task_ids)))
+                    ]
+                    infos.sort(key=lambda i: state.task_ids.index(i.id))
+                    with self._bid_lock:
+                        self._open = OpenRound(round_id, state.task_ids)
+                    fleet.brokers.publish(
+                        protocol.Announce(
+                            round=round_id,
+                            t=state.view.t,
+                            lookahead=fleet.run.lookahead,
+                            queue=fleet.run.queue,
+                            grid=fleet.world.grid,
+                            horizon=fleet.settings.horizon,
+                            tasks=infos,
+                        )
+                    )
+            if self._open is not None:
+                self._stop.wait(window)
+        with self._bid_lock:
+            received = self._open.bids if self._open is not None else {}
+            self._open = None
+        return self._resolve(round_id, received)
+
+    def _resolve(
+        self, round_id: int, received: dict[str, list[protocol.BidEntry]]
+    ) -> RoundPublic | None:
+        fleet = self.fleet
+        t0 = time.perf_counter()
+        with fleet.writing() as s:
+            now = fleet.now()
+            state = _live_state(fleet, s, now)
+            if state is None:
+                return None
+            view = state.view
+            bids = np.zeros((view.num_agents, view.num_slots), dtype=np.int64)
+            source = np.array(state.bidder)
+            server_rows = np.flatnonzero(source == "server")
+            if server_rows.size:
+                bids[server_rows] = fleet.server_bidder(sub_view(view, server_rows), self.rng)
+            slot = {tid: k for k, tid in enumerate(state.task_ids)}
+            row = {rid: j for j, rid in enumerate(state.robot_ids)}
+            for rid, entries in received.items():
+                j = row.get(rid)
+                if j is None or source[j] != "robot":
+                    continue
+                for e in entries:
+                    k = slot.get(e.task)
+                    if k is not None:
+                        bids[j, k] = e.level
+            winners = dispatch_round(view, bids)
+            kept = apply_lookahead_rule(mask_bids(view, bids))
+            rows_j, rows_k = np.nonzero(kept)
+            won = winners[rows_k] == rows_j
+            awards = [(k, int(j)) for k, j in enumerate(winners.tolist()) if j >= 0]
+            s.execute(
+                insert(AuctionRound),
+                [
+                    {
+                        "id": round_id,
+                        "at": now,
+                        "t": view.t,
+                        "lookahead": fleet.run.lookahead,
+                        "queue": fleet.run.queue,
+                        "dispatcher": fleet.bidder_name,
+                        "robots": view.num_agents,
+                        "tasks": view.num_slots,
+                        "bids": int(rows_j.size),
+                        "awards": len(awards),
+                        "duration_ms": 0.0,
+                    }
+                ],
+            )
+            if rows_j.size:
+                s.execute(
+                    insert(cast(Table, Bid.__table__)),  # Core: no per-row ORM work
+                    [
+                        {
+                            "round_id": round_id,
+                            "robot_id": state.robot_ids[j],
+                            "task_id": state.task_ids[k],
+                            "level": int(kept[j, k]),
+                            "source": str(source[j]),
+                            "won": bool(w),
+                        }
+                        for j, k, w in zip(
+                            rows_j.tolist(), rows_k.tolist(), won.tolist(), strict=True
+                        )
+                    ],
+                )
+            award_many(
+                fleet,
+                s,
+                [
+                    (_info(view, state, k), state.robot_ids[j], state.next_order[j])
+                    for k, j in awards
+                ],
+                now,
+                round_id,
+            )
+            self._next_id = round_id + 1
+        # The round's time includes its commit; it is stored right after, outside the timing.
+        duration = (time.perf_counter() - t0) * 1000.0
+        with fleet.writing() as s:
+            s.execute(
+                update(AuctionRound).where(AuctionRound.id == round_id).values(duration_ms=duration)
+            )
+        award_map = {state.task_ids[k]: state.robot_ids[j] for k, j in awards}
+        fleet.brokers.publish(protocol.Result(round=round_id, awards=award_map))
+        return RoundPublic(
+            id=round_id,
+            at=iso(now),  # type: ignore[arg-type]
+            t=view.t,
+            lookahead=fleet.run.lookahead,
+            queue=fleet.run.queue,
+            dispatcher=fleet.bidder_name,
+            robots=view.num_agents,
+            tasks=view.num_slots,
+            bids=int(rows_j.size),
+            awards=[
+                AwardPublic(task=state.task_ids[k], robot=state.robot_ids[j], level=int(kept[j, k]))
+                for k, j in awards
+            ],
+            duration_ms=duration,
+        )
+
+    # ------------------------------------------------------------------ views
+
+    def public(self) -> AuctioneerPublic:
+        run = self.fleet.run
+        return AuctioneerPublic(
+            lookahead=run.lookahead,
+            queue=run.queue,
+            tick_s=run.tick_s,
+            bid_window_s=run.bid_window_s,
+            dispatcher=self.fleet.bidder_name,
+            paused=run.paused,
+            rounds=self._next_id - 1,
+        )
+
+
+def recent_rounds(fleet: Fleet, limit: int) -> list[RoundPublic]:
+    with fleet.session() as s:
+        rounds = s.scalars(select(AuctionRound).order_by(AuctionRound.id.desc()).limit(limit)).all()
+        ids = [r.id for r in rounds]
+        won: dict[int, list[AwardPublic]] = {i: [] for i in ids}
+        if ids:
+            for b in s.scalars(select(Bid).where(Bid.round_id.in_(ids), Bid.won.is_(True))):
+                won[b.round_id].append(AwardPublic(task=b.task_id, robot=b.robot_id, level=b.level))
+        return [
+            RoundPublic(
+                id=r.id,
+                at=iso(r.at),  # type: ignore[arg-type]
+                t=r.t,
+                lookahead=r.lookahead,
+                queue=r.queue,
+                dispatcher=r.dispatcher,
+                robots=r.robots,
+                tasks=r.tasks,
+                bids=r.bids,
+                awards=won[r.id],
+                duration_ms=r.duration_ms,
+            )
+            for r in rounds
+        ]

@@ -1,0 +1,232 @@
+"""``fleetbid demo``: the server on SQLite, N simulated robot agents (separate processes) and a
+SPEC §2 task generator, with a live line of throughput, mean lead time and late rate.
+
+Ctrl-C stops everything: the generator, the robots (SIGTERM, then SIGKILL after 5 s) and the
+server.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing
+import os
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from datetime import UTC, datetime
+from typing import Any
+
+from fleetbid.robot.controller import RobotConfig, run_robot
+from fleetbid.service.settings import Settings
+from fleetbid.sim.generator import generate
+from fleetbid.sim.types import ConfigError, EnvConfig
+
+log = logging.getLogger("fleetbid.demo")
+
+BATCH = 2000  # tasks drawn per generator episode
+
+
+def _http(method: str, url: str, body: dict[str, Any] | None = None) -> Any:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method=method)
+    req.add_header("Content-Type", "application/json")
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        raw = resp.read()
+    return json.loads(raw) if raw else None
+
+
+def task_stream(
+    robots: int, per_minute: float, step_s: float, seed: int, grid: tuple[int, int]
+) -> Any:
+    """SPEC §2 tasks as ``(offset_s, body)`` pairs, episode after episode of ``BATCH`` tasks."""
+    rate = per_minute * step_s / 60.0
+    offset = 0.0
+    episode = 0
+    while True:
+        cfg = EnvConfig(
+            width=grid[0],
+            height=grid[1],
+            num_agents=robots,
+            num_tasks=BATCH,
+            arrival_rate=rate,
+            initial_tasks=min(robots, BATCH) if episode == 0 else 0,
+        )
+        inst = generate(cfg, seed, episode)
+        last = 0
+        for i in range(inst.num_tasks):
+            create = int(inst.task_create[i])
+            last = create
+            yield (
+                offset + create * step_s,
+                {
+                    "start": inst.task_start[i].tolist(),
+                    "end": inst.task_end[i].tolist(),
+                    "ability": int(inst.task_ability[i]),
+                    "slack_s": float(inst.task_deadline[i] - create) * step_s,
+                },
+            )
+        offset += (last + 1) * step_s
+        episode += 1
+
+
+class Demo:
+    def __init__(
+        self, settings: Settings, robots: int, per_minute: float | None, seed: int, speed: float
+    ) -> None:
+        if robots < 1:
+            raise ConfigError("--robots", f"must be >= 1, got {robots}")
+        if per_minute is not None and per_minute < 0:
+            raise ConfigError("--tasks-per-minute", f"must be >= 0, got {per_minute}")
+        self.settings = settings
+        self.robots = robots
+        self.seed = seed
+        self.speed = speed
+        self.stop = threading.Event()
+        self.procs: list[multiprocessing.process.BaseProcess] = []
+        self.posted = 0
+        self.per_minute = per_minute
+
+    @property
+    def api(self) -> str:
+        return f"http://{self.settings.host}:{self.settings.port}"
+
+    def start_robots(self, command_endpoint: str, grid: tuple[int, int], cell_size: float) -> None:
+        inst = generate(EnvConfig(width=grid[0], height=grid[1], num_agents=self.robots), self.seed)
+        ctx = multiprocessing.get_context("spawn")
+        for j in range(self.robots):
+            cfg = RobotConfig(
+                id=f"amr-{j + 1}",
+                server=command_endpoint,
+                ability=int(inst.agent_ability[j]),
+                position=(float(inst.agent_pos[j, 0]), float(inst.agent_pos[j, 1])),
+                speed=self.speed,
+                cell_size=cell_size,
+                heartbeat_s=min(1.0, self.settings.heartbeat_timeout_s / 4),
+                seed=self.seed + j,
+                parent_pid=os.getpid(),
+                log_level="WARNING",
+            )
+            proc = ctx.Process(target=run_robot, args=(cfg,), name=cfg.id, daemon=False)
+            proc.start()
+            self.procs.append(proc)
+
+    def stop_robots(self) -> None:
+        for p in self.procs:
+            if p.is_alive() and p.pid is not None:
+                p.terminate()
+        deadline = time.monotonic() + 5
+        for p in self.procs:
+            p.join(max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join(1)
+
+    def _wait_for_robots(self) -> bool:
+        while not self.stop.is_set():
+            try:
+                if len(_http("GET", f"{self.api}/api/robots")) >= self.robots:
+                    return True
+            except (urllib.error.URLError, OSError):
+                pass
+            self.stop.wait(0.2)
+        return False
+
+    def generator(self, step_s: float, grid: tuple[int, int], per_minute: float) -> None:
+        if per_minute <= 0 or not self._wait_for_robots():
+            return
+        t0 = time.monotonic()
+        for offset, body in task_stream(self.robots, per_minute, step_s, self.seed, grid):
+            if self.stop.wait(max(0.0, t0 + offset - time.monotonic())):
+                return
+            slack = body.pop("slack_s")
+            body["deadline"] = datetime.fromtimestamp(time.time() + slack, tz=UTC).isoformat()
+            try:
+                _http("POST", f"{self.api}/api/tasks", body)
+                self.posted += 1
+            except (urllib.error.URLError, OSError) as exc:
+                if self.stop.wait(0.5):
+                    return  # the server is shutting down
+                log.warning("generator: POST /api/tasks failed (%s)", exc)
+
+    def live_line(self) -> None:
+        tty = sys.stdout.isatty()
+        while not self.stop.wait(2.0):
+            try:
+                m = _http("GET", f"{self.api}/api/metrics")
+            except (urllib.error.URLError, OSError):
+                continue
+            sys.stdout.write(
+                ("\r" + live_text(m, self.posted) + "\x1b[K")
+                if tty
+                else live_text(m, self.posted) + "\n"
+            )
+            sys.stdout.flush()
+
+
+def live_text(m: dict[str, Any], posted: int) -> str:
+    """The demo's live line from ``GET /api/metrics``."""
+    lead, late = m["leadtime_mean"], m["late_rate"]
+    lead_s = "—" if lead is None else f"{lead:.1f} steps ({m['leadtime_mean_s']:.0f} s)"
+    late_s = "—" if late is None else f"{100 * late:.0f}%"
+    return (
+        f"posted {posted}  completed {m['completed']}  queued {m['counts']['queued']}  "
+        f"throughput {m['throughput_per_min']:.1f}/min  lead time {lead_s}  late {late_s}"
+    )
+
+
+def run_demo(
+    settings: Settings, robots: int, per_minute: float | None, seed: int, speed: float
+) -> None:
+    from fleetbid.service.server import build_server, interrupt_on_sigterm
+
+    logging.basicConfig(
+        level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    demo = Demo(settings, robots, per_minute, seed, speed)
+    fleet, server = build_server(settings)
+    rate = per_minute
+    if rate is None:  # SPEC §2 default load 0.8: λ = 0.8 A / s̄ per step
+        rate = EnvConfig(width=fleet.world.width, height=fleet.world.height, num_agents=robots).rate
+        rate = rate * 60.0 / fleet.step_s
+    threads: list[threading.Thread] = []
+
+    def after_start() -> None:
+        while not server.started and not demo.stop.is_set():
+            time.sleep(0.05)
+        if demo.stop.is_set():
+            return
+        demo.start_robots(
+            fleet.brokers.endpoints["command"], fleet.world.grid, fleet.world.cell_size
+        )
+        print(
+            f"fleetbid demo: API {demo.api}/api  (OpenAPI {demo.api}/docs; no dashboard yet)\n"
+            f"  database {fleet.engine.url.render_as_string(hide_password=True)}  "
+            f"robots {robots}  tasks/min {rate:.2f}  step {fleet.step_s:.2f} s  seed {seed}\n"
+            f"  Ctrl-C stops everything.",
+            flush=True,
+        )
+        for target, args in (
+            (demo.generator, (fleet.step_s, fleet.world.grid, rate)),
+            (demo.live_line, ()),
+        ):
+            t = threading.Thread(target=target, args=args, daemon=True)
+            t.start()
+            threads.append(t)
+
+    starter = threading.Thread(target=after_start, daemon=True)
+    starter.start()
+    try:
+        with interrupt_on_sigterm():
+            server.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        demo.stop.set()
+        demo.stop_robots()
+        for t in threads:
+            t.join(2)
+        fleet.stop()
+        print("\nfleetbid demo: stopped", flush=True)

@@ -1,0 +1,146 @@
+"""The running service: settings, map, database, clock, the write lock, brokers and auctioneer.
+
+One ``Fleet`` lives in each server process. Every state change goes through the handlers
+(:mod:`.tasks`, :mod:`.robots`, :mod:`.auctioneer`) inside ``fleet.lock``, so a task is never
+changed by two threads at once; the database is the only state that survives a restart.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+from sqlalchemy import select
+from sqlalchemy.exc import DBAPIError, SQLAlchemyError
+from sqlalchemy.orm import Session
+
+from fleetbid.core.dispatchers import Dispatcher
+from fleetbid.robot.bid_generator import load_bidder
+from fleetbid.service.db.models import ServiceState
+from fleetbid.service.db.session import make_engine, make_sessionmaker, upgrade
+from fleetbid.service.settings import Settings
+from fleetbid.service.world import WorldMap, load_map
+from fleetbid.sim.types import ConfigError
+
+log = logging.getLogger("fleetbid.service")
+
+
+@dataclass
+class RunConfig:
+    """What can change at run time (``PATCH /api/auctioneer``); stored in ``service_state``."""
+
+    lookahead: int
+    queue: int
+    tick_s: float
+    bid_window_s: float
+    paused: bool = False
+
+
+class Fleet:
+    def __init__(self, settings: Settings) -> None:
+        from fleetbid.service.auctioneer import Auctioneer
+        from fleetbid.service.brokers import Brokers
+
+        self.settings = settings
+        self.world: WorldMap = load_map(settings.map)
+        self.step_s = settings.step_s or self.world.cell_size / settings.speed
+        self.bidder_name, self.server_bidder = self._bidder(settings)
+        self.engine = make_engine(settings.db)
+        self.sessions = make_sessionmaker(self.engine)
+        self.lock = threading.RLock()
+        self.epoch = time.time()
+        self.started_at = time.time()
+        self.run = RunConfig(
+            settings.lookahead, settings.queue, settings.tick_s, settings.bid_window_s
+        )
+        self.brokers = Brokers(self)
+        self.auctioneer = Auctioneer(self)
+        self.running = False
+
+    @staticmethod
+    def _bidder(settings: Settings) -> tuple[str, Dispatcher]:
+        if settings.policy is not None:
+            return f"policy:{settings.policy}", load_bidder(None, settings.policy)
+        return settings.dispatcher, load_bidder(settings.dispatcher, None)
+
+    # ------------------------------------------------------------------ life cycle
+
+    def start(self, threads: bool = True) -> None:
+        """Migrate the database, restore the clock and K/N, start brokers and auctioneer."""
+        try:
+            upgrade(self.engine)
+        except SQLAlchemyError as exc:
+            first = str(exc.orig if isinstance(exc, DBAPIError) else exc).strip().splitlines()
+            raise ConfigError(
+                "--db", f"cannot use the database ({first[0] if first else exc})"
+            ) from None
+        with self.session() as s:
+            state = {row.key: row.value for row in s.scalars(select(ServiceState))}
+            if "epoch" in state:
+                self.epoch = float(state["epoch"])
+            else:
+                s.add(ServiceState(key="epoch", value=repr(self.epoch)))
+            for key in ("lookahead", "queue"):
+                if key in state:
+                    setattr(self.run, key, int(state[key]))
+            s.commit()
+        self.started_at = time.time()
+        self.running = True
+        if threads:
+            try:
+                self.brokers.start()
+            except OSError as exc:
+                raise ConfigError("--command-port/--task-port/--bidding-port", str(exc)) from None
+            self.auctioneer.start()
+        log.info(
+            "fleetbid service: db=%s K=%d N=%d bidder=%s step=%.3fs",
+            self.engine.url.render_as_string(hide_password=True),
+            self.run.lookahead,
+            self.run.queue,
+            self.bidder_name,
+            self.step_s,
+        )
+
+    def stop(self) -> None:
+        self.running = False
+        self.auctioneer.stop()
+        self.brokers.stop()
+        self.engine.dispose()
+
+    def save_run_config(self) -> None:
+        with self.session() as s:
+            for key in ("lookahead", "queue"):
+                s.merge(ServiceState(key=key, value=str(getattr(self.run, key))))
+            s.commit()
+
+    # ------------------------------------------------------------------ helpers
+
+    @contextmanager
+    def session(self) -> Iterator[Session]:
+        with self.sessions() as s:
+            yield s
+
+    @contextmanager
+    def writing(self) -> Iterator[Session]:
+        """A session under the write lock; commits on success, rolls back on error."""
+        with self.lock, self.sessions() as s:
+            try:
+                yield s
+                s.commit()
+            except BaseException:
+                s.rollback()
+                raise
+
+    def now(self) -> float:
+        return time.time()
+
+    def steps(self, ts: float) -> float:
+        """A time as steps of the service clock (steps since the service's epoch)."""
+        return (ts - self.epoch) / self.step_s
+
+    def at_step(self, step: float) -> float:
+        return self.epoch + step * self.step_s

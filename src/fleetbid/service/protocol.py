@@ -1,0 +1,245 @@
+"""The wire protocol between the server's brokers and the robots (JSON, versioned).
+
+Every message is one JSON object in one ZeroMQ frame with ``"v"`` (the protocol version, now
+:data:`VERSION`) and ``"type"``. A receiver validates each message against the models below
+and drops what does not fit: wrong version, unknown type, missing or ill-typed field.
+
+Sockets (the report's three brokers):
+
+- **Command broker** — server ROUTER, robot DEALER (identity = robot id). Robot → server:
+  ``register``, ``heartbeat``, ``task_update``, ``deregister``. Server → robot: ``registered``,
+  ``heartbeat_ack``, ``sync``, ``assign``, ``cancel``, ``pause``, ``resume``, ``update_ack``,
+  ``error``.
+- **Task broker** — server PUB, robot SUB: ``announce`` (a round opens with its look-ahead
+  set) and ``result`` (who won what).
+- **Bidding broker** — server PULL, robot PUSH: ``bid``.
+
+Cells are ``[x, y]`` integers; positions are ``[x, y]`` in cells (floats while moving);
+``deadline`` and ``create`` are steps of the service clock; bid levels are 0 … 10.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+VERSION = 1
+
+Cell = tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]]
+Position = tuple[float, float]
+RobotId = Annotated[str, Field(min_length=1, max_length=64)]
+TaskId = Annotated[str, Field(min_length=1, max_length=64)]
+Level = Annotated[int, Field(ge=0, le=10)]
+Ability = Annotated[int, Field(ge=0, le=2)]
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+    v: Literal[1] = 1
+
+
+class TaskInfo(BaseModel):
+    """What a robot needs to know of a task: to bid on it and to drive it."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+    id: TaskId
+    start: Cell
+    end: Cell
+    ability: Ability = 0
+    deadline: int
+    create: int
+    status: Literal["queued", "assigned", "picked_up"] = "queued"
+
+
+# ----------------------------------------------------------------------------- robot → server
+
+
+class Register(_Msg):
+    type: Literal["register"] = "register"
+    robot: RobotId
+    name: str = ""
+    ability: Ability = 0
+    position: Position
+    battery: float = Field(1.0, ge=0.0, le=1.0)
+    bidder: Literal["robot", "server"] = "robot"
+
+
+class Heartbeat(_Msg):
+    type: Literal["heartbeat"] = "heartbeat"
+    robot: RobotId
+    position: Position
+    battery: float = Field(1.0, ge=0.0, le=1.0)
+    status: Literal["idle", "busy", "paused"] = "idle"
+    distance: float = Field(0.0, ge=0.0)  # odometer [cells]
+    tasks: list[TaskId] = Field(default_factory=list)  # held, in order
+
+
+class TaskUpdate(_Msg):
+    type: Literal["task_update"] = "task_update"
+    robot: RobotId
+    task: TaskId
+    event: Literal["picked_up", "completed", "failed"]
+    position: Position | None = None
+    reason: str = ""
+
+
+class Deregister(_Msg):
+    type: Literal["deregister"] = "deregister"
+    robot: RobotId
+
+
+class BidEntry(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+    task: TaskId
+    level: Level
+
+
+class BidMsg(_Msg):
+    """A robot's bids in one round; the server applies the look-ahead rule to them again."""
+
+    type: Literal["bid"] = "bid"
+    robot: RobotId
+    round: int
+    bids: list[BidEntry] = Field(max_length=1000)
+
+
+RobotMessage = Annotated[
+    Register | Heartbeat | TaskUpdate | Deregister | BidMsg, Field(discriminator="type")
+]
+
+# ----------------------------------------------------------------------------- server → robot
+
+
+class Registered(_Msg):
+    type: Literal["registered"] = "registered"
+    robot: RobotId
+    task_endpoint: str
+    bidding_endpoint: str
+    heartbeat_s: float
+    paused: bool = False
+    tasks: list[TaskInfo] = Field(default_factory=list)
+
+
+class HeartbeatAck(_Msg):
+    type: Literal["heartbeat_ack"] = "heartbeat_ack"
+
+
+class Sync(_Msg):
+    """The tasks the server has the robot hold, in order; the robot replaces its own list."""
+
+    type: Literal["sync"] = "sync"
+    tasks: list[TaskInfo]
+    paused: bool = False
+
+
+class Assign(_Msg):
+    type: Literal["assign"] = "assign"
+    task: TaskInfo
+
+
+class Cancel(_Msg):
+    type: Literal["cancel"] = "cancel"
+    task: TaskId
+    reason: str = ""
+
+
+class Pause(_Msg):
+    type: Literal["pause"] = "pause"
+
+
+class Resume(_Msg):
+    type: Literal["resume"] = "resume"
+
+
+class UpdateAck(_Msg):
+    type: Literal["update_ack"] = "update_ack"
+    task: TaskId
+    event: str
+
+
+class Error(_Msg):
+    type: Literal["error"] = "error"
+    reason: str
+    reregister: bool = False  # True: register again; False: stop (removed)
+
+
+class Announce(_Msg):
+    type: Literal["announce"] = "announce"
+    round: int
+    t: int
+    lookahead: int
+    queue: int
+    grid: tuple[int, int]
+    horizon: int
+    tasks: list[TaskInfo]
+
+
+class Result(_Msg):
+    type: Literal["result"] = "result"
+    round: int
+    awards: dict[str, str]  # task id → robot id
+
+
+ServerMessage = Annotated[
+    Registered
+    | HeartbeatAck
+    | Sync
+    | Assign
+    | Cancel
+    | Pause
+    | Resume
+    | UpdateAck
+    | Error
+    | Announce
+    | Result,
+    Field(discriminator="type"),
+]
+
+_robot_adapter: TypeAdapter[Any] = TypeAdapter(RobotMessage)
+_server_adapter: TypeAdapter[Any] = TypeAdapter(ServerMessage)
+
+
+class BadMessage(ValueError):
+    """A message that fails validation; ``reason`` is a short tag for counters."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def _parse(frame: bytes, adapter: TypeAdapter[Any]) -> Any:
+    try:
+        data = json.loads(frame)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BadMessage("malformed", f"not JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise BadMessage("malformed", "not a JSON object")
+    if data.get("v") != VERSION:
+        raise BadMessage("version", f"expected v={VERSION}, got {json.dumps(data.get('v'))}")
+    try:
+        return adapter.validate_python(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise BadMessage("invalid", f"{where}: {first['msg']}") from None
+
+
+def parse_robot_message(frame: bytes) -> Register | Heartbeat | TaskUpdate | Deregister | BidMsg:
+    """Validate a frame a robot sent; ``BadMessage`` says why it is dropped."""
+    msg: Register | Heartbeat | TaskUpdate | Deregister | BidMsg = _parse(frame, _robot_adapter)
+    return msg
+
+
+def parse_server_message(frame: bytes) -> Any:
+    """Validate a frame the server sent; ``BadMessage`` says why it is dropped."""
+    return _parse(frame, _server_adapter)
+
+
+def encode(msg: BaseModel) -> bytes:
+    return msg.model_dump_json().encode()

@@ -1,0 +1,102 @@
+"""``fleetbid serve``: the fleet-manager server on uvicorn."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import socket
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from fleetbid.service.settings import Settings
+from fleetbid.sim.types import ConfigError
+
+
+@contextmanager
+def interrupt_on_sigterm() -> Iterator[None]:
+    """SIGTERM raises ``KeyboardInterrupt`` (as Ctrl-C does), so clean-up code runs.
+
+    uvicorn shuts down gracefully on SIGTERM and then raises the signal again under the
+    handler that was in place before it; with the default handler that would end the process
+    before the caller's ``finally`` (robots of a demo would be left running)."""
+
+    def _raise(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def check_port(host: str, port: int) -> None:
+    """``ConfigError`` now, rather than a log line later, when the API port is taken."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise ConfigError(
+                "--port", f"cannot listen on {host}:{port} ({exc.strerror})"
+            ) from None
+
+
+def build_server(settings: Settings) -> tuple[Any, Any]:
+    """A started ``Fleet`` and a uvicorn ``Server`` for its app (``ConfigError`` on bad input)."""
+    import uvicorn
+
+    from fleetbid.service.app import create_app
+    from fleetbid.service.fleet import Fleet
+
+    check_port(settings.host, settings.port)
+    fleet = Fleet(settings)
+    fleet.start()
+    config = uvicorn.Config(
+        create_app(fleet, start=False),
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        access_log=False,
+    )
+    return fleet, uvicorn.Server(config)
+
+
+def serve(settings: Settings) -> None:
+    """Run until interrupted; Ctrl-C (or SIGTERM) stops everything cleanly."""
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    fleet, server = build_server(settings)
+    try:
+        with interrupt_on_sigterm():
+            server.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        fleet.stop()
+
+
+class Background:
+    """A server in a thread of this process (tests and benchmarks): real sockets, one process."""
+
+    def __init__(self, settings: Settings) -> None:
+        import threading
+        import time
+
+        self.fleet, self.server = build_server(settings)
+        self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 30
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                self.stop()
+                raise RuntimeError("the API server did not start")
+            time.sleep(0.02)
+        self.url = f"http://{settings.host}:{settings.port}"
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)
+        self.fleet.stop()

@@ -1,0 +1,77 @@
+"""The one settings object of the service (pydantic-settings; environment prefix ``FLEETBID_``).
+
+``fleetbid serve`` builds it from its options; every field can also come from the environment,
+e.g. ``FLEETBID_DB=postgresql://postgres@127.0.0.1/fleet``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+TURTLEBOT3_SPEED = 0.26  # m/s, the report's TurtleBot3 Waffle Pi
+
+
+class Settings(BaseSettings):
+    """Everything ``fleetbid serve`` can be told."""
+
+    model_config = SettingsConfigDict(env_prefix="FLEETBID_", extra="ignore")
+
+    db: str = Field(
+        "sqlite:///fleetbid.db", description="Database URL (SQLite, MySQL/MariaDB, PostgreSQL)."
+    )
+    host: str = Field("127.0.0.1", description="Address of the REST API and the brokers.")
+    port: int = Field(8000, ge=0, le=65535, description="REST API port.")
+    command_port: int = Field(
+        5555,
+        ge=0,
+        le=65535,
+        description="Command broker port (robots connect here); 0 = any free port.",
+    )
+    task_port: int = Field(
+        5556, ge=0, le=65535, description="Task broker port (announcements); 0 = any free port."
+    )
+    bidding_port: int = Field(
+        5557, ge=0, le=65535, description="Bidding broker port (bids); 0 = any free port."
+    )
+    lookahead: int = Field(5, ge=1, description="Look-ahead K (1 = none).")
+    queue: int = Field(0, ge=0, description="Individual queue length N.")
+    dispatcher: str = Field(
+        "hungarian", description="Server-side bidder for robots that cannot bid."
+    )
+    policy: Path | None = Field(
+        None, description="Exported DQN policy folder (policy.npz + policy.json)."
+    )
+    seed: int = Field(0, description="Seed of the server-side random bidder.")
+    tick_s: float = Field(0.5, gt=0, description="Seconds between auction rounds.")
+    bid_window_s: float = Field(0.2, ge=0, description="Seconds a round waits for robots' bids.")
+    heartbeat_timeout_s: float = Field(
+        5.0, gt=0, description="Silence after which a robot is offline."
+    )
+    map: Path | None = Field(
+        None, description="Map file (grid, cell size, stations); default 10 x 10."
+    )
+    speed: float = Field(
+        TURTLEBOT3_SPEED, gt=0, description="Nominal robot speed [m/s] for the step length."
+    )
+    step_s: float | None = Field(
+        None, gt=0, description="Seconds per step; default cell size / speed."
+    )
+    default_slack: int = Field(
+        25, ge=0, description="Deadline slack [steps] when a task gives none."
+    )
+    horizon: int = Field(
+        1000, ge=1, description="Steps that scale the clock in policy observations."
+    )
+
+    @model_validator(mode="after")
+    def _bidder_known(self) -> Settings:
+        if self.policy is None:
+            from fleetbid.core.dispatchers import DISPATCHERS
+
+            if self.dispatcher not in DISPATCHERS:
+                known = ", ".join(sorted(DISPATCHERS))
+                raise ValueError(f"dispatcher: unknown {self.dispatcher!r} (known: {known})")
+        return self
