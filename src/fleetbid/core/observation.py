@@ -80,6 +80,6 @@ def observe(view: AuctionView) -> npt.NDArray[np.float32]:
     )  # (K, 9)
     obs[:, :, 5:14] = task[None, :, :]
     obs[:, :, 11] = d_start
-    obs[:, :, 5:14] *= valid[:, :, None]
+    obs[:, :, 5:14] = np.where(valid[:, :, None], obs[:, :, 5:14], np.float32(0.0))  # no -0.0
     obs[:, :, 14] = (~capable).astype(np.float32)
     return obs
