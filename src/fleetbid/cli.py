@@ -137,7 +137,10 @@ def evaluate(
         typer.Option(
             "--dispatcher",
             "-d",
-            help="One dispatcher or a comma list: random, fifo, greedy, hungarian, auction.",
+            help=(
+                "One dispatcher or a comma list: random, fifo, greedy, hungarian, auction, "
+                "dqn (needs --policy; added to the list when --policy is given)."
+            ),
         ),
     ] = "hungarian,greedy,fifo,auction,random",
     agents: Agents = 4,
@@ -167,6 +170,10 @@ def evaluate(
         Path | None, typer.Option("--plot", help="Write a comparison figure (PNG) here.")
     ] = None,
     save: Annotated[Path | None, typer.Option("--save", help="Also write the JSON here.")] = None,
+    policy: Annotated[
+        Path | None,
+        typer.Option("--policy", help="Trained DQN (a fleetbid train --out folder) for 'dqn'."),
+    ] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Evaluate dispatchers side by side on the same seeds (common random numbers)."""
@@ -180,7 +187,7 @@ def evaluate(
         results_json,
     )
 
-    names = parse_dispatchers(dispatcher)
+    names = parse_dispatchers(dispatcher, policy)
     cfg = _config(agents, tasks, lookahead, queue, width, height, load, max_steps)
     if bound_episodes < 0:
         raise ConfigError("--bound-episodes", f"must be >= 0, got {bound_episodes}")
@@ -192,6 +199,13 @@ def evaluate(
         raise ConfigError(
             "--episodes" if exc.field == "episodes" else exc.field, exc.reason
         ) from None
+    bidder = None
+    if policy is not None:
+        from fleetbid.core.policy import load_policy
+
+        bidder = load_policy(policy, lookahead=setup.config.lookahead, grid=setup.config.grid)
+        if "dqn" not in names:
+            names.insert(0, "dqn")
 
     err.print(
         f"fleetbid evaluate: scenario={setup.name} dispatchers={','.join(names)} "
@@ -201,7 +215,9 @@ def evaluate(
     )
     with _progress() as progress:
         bar = progress.add_task("episodes", total=len(names) * episodes)
-        results = run_eval(setup, names, on_episode=lambda _n, _e: progress.advance(bar))
+        results = run_eval(
+            setup, names, on_episode=lambda _n, _e: progress.advance(bar), policy=bidder
+        )
         offline = None
         if bound_episodes:
             bbar = progress.add_task("offline bound", total=min(bound_episodes, episodes))
@@ -270,6 +286,158 @@ def evaluate(
         out.print(f"figure: {plot}")
     if save is not None:
         out.print(f"results: {save}")
+
+
+# ----------------------------------------------------------------------------- train
+
+
+def _train_flags(build: Any) -> Any:
+    """Run ``build()``; a ``ConfigError`` on a config field names the ``--flag`` instead."""
+    try:
+        return build()
+    except ConfigError as exc:
+        field = exc.field if exc.field.startswith("-") else f"--{exc.field.replace('_', '-')}"
+        raise ConfigError(field, exc.reason) from None
+
+
+@app.command()
+def train(
+    preset: Annotated[
+        str, typer.Option("--preset", help="report (SPEC §6, faithful) or fleetbid (improved).")
+    ] = "report",
+    agents: Agents = 4,
+    tasks: Tasks = 20,
+    lookahead: Lookahead = 5,
+    queue: Queue = 0,
+    width: Width = 10,
+    height: Height = 10,
+    load: Load = 0.8,
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            "--episodes",
+            "-E",
+            help="Episodes (default: the preset's; report: 1000 for 20 tasks, 50 for 1000).",
+        ),
+    ] = None,
+    seed: Seed = 0,
+    seeds: Annotated[
+        str | None,
+        typer.Option("--seeds", help="Comma list of seeds trained side by side (vmap)."),
+    ] = None,
+    network: Annotated[
+        str | None, typer.Option("--network", help="mlp (default) or cnn (the report's CNN).")
+    ] = None,
+    device: Annotated[
+        str, typer.Option("--device", help="cpu, gpu, or auto (a GPU when JAX finds one).")
+    ] = "auto",
+    out_dir: Annotated[
+        Path, typer.Option("--out", help="Run folder: logs, checkpoint, policy.")
+    ] = Path("runs/dqn"),
+    resume: Annotated[
+        Path | None,
+        typer.Option(
+            "--resume", help="Continue the run in this folder (only --episodes may change)."
+        ),
+    ] = None,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write the learning curves (PNG) here.")
+    ] = None,
+    overrides: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", help="Override a config field, FIELD=VALUE (repeatable; docs/learning.md)."
+        ),
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Train the DQN bidder (one network shared by all robots) and export its policy."""
+    from fleetbid.learn import dqn
+
+    if resume is not None:
+        cfg = dqn.load_config(resume, episodes)
+        out_dir = resume
+        done = dqn.load_checkpoint(resume / dqn.CHECKPOINT, dqn.abstract_states(cfg)).episode
+        if int(done[0]) > cfg.episodes:
+            raise ConfigError("--episodes", f"{resume} already has {int(done[0])} episodes")
+    else:
+        seed_list = (seed,) if seeds is None else dqn.parse_seeds(seeds)
+        _config(agents, tasks, lookahead, queue, width, height, load, None)  # flag names
+        values: dict[str, Any] = {
+            "agents": agents,
+            "tasks": tasks,
+            "lookahead": lookahead,
+            "queue": queue,
+            "width": width,
+            "height": height,
+            "load": load,
+            "episodes": episodes,
+            "seeds": seed_list,
+            "network": network,
+        }
+        values.update(dqn.parse_overrides(overrides or []))
+        cfg = _train_flags(lambda: dqn.make_config(preset, **values))
+    used = dqn.select_device(device)
+    err.print(
+        f"fleetbid train: scenario={cfg.run_name} preset={cfg.preset} network={cfg.network} "
+        f"episodes={cfg.episodes} seeds={','.join(map(str, cfg.seeds))} device={used} "
+        f"out={out_dir}" + (" (resumed)" if resume is not None else ""),
+        highlight=False,
+    )
+    err.print(f"config: {dqn.describe(cfg)}", highlight=False)
+    progress = Progress(
+        TextColumn("[bold]training"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("episodes  reward {task.fields[reward]}  ε {task.fields[eps]}"),
+        TimeElapsedColumn(),
+        console=err,
+        transient=True,
+        disable=not err.is_terminal,
+    )
+    with progress:
+        bar = progress.add_task("train", total=cfg.episodes, reward="—", eps="—")
+
+        def on_chunk(r: Any) -> None:
+            progress.update(
+                bar, completed=r.episode, reward=f"{r.reward:.0f}", eps=f"{r.epsilon:.3f}"
+            )
+            if not err.is_terminal:
+                err.print(
+                    f"episode {r.episode}/{r.total} reward {r.reward:.1f} ε {r.epsilon:.3f} "
+                    f"lead time {r.leadtime:.2f}",
+                    highlight=False,
+                )
+
+        summary = dqn.run_training(
+            cfg,
+            out_dir,
+            resume=resume is not None,
+            on_chunk=on_chunk,
+            log=lambda m: err.print(m, highlight=False),
+        )
+    if plot is not None:
+        from fleetbid.learn.curves import learning_curve
+
+        learning_curve(out_dir, plot, title=f"{cfg.run_name}, preset {cfg.preset}: learning curves")
+    if as_json:
+        _print_json(dqn.summary_json(summary))
+        return
+    title = f"{cfg.run_name}: greedy validation, {cfg.val_episodes} episodes of seed {cfg.val_seed}"
+    table = Table(title=title)
+    table.add_column("seed", justify="right")
+    for _key, label in TABLE_METRICS:
+        table.add_column(label, justify="right")
+    for v in summary["validation"]:
+        table.add_row(str(v["seed"]), *[_fmt(v[k]) for k, _ in TABLE_METRICS])
+    out.print(table)
+    out.print(
+        f"{summary['env_steps']} environment steps in {summary['wall_s']:.1f} s "
+        f"({summary['env_steps_per_s']:.0f} steps/s); policy of seed {summary['policy_seed']}: "
+        f"{out_dir / 'policy.json'}; TensorBoard: tensorboard --logdir {out_dir}"
+    )
+    if plot is not None:
+        out.print(f"learning curves: {plot}")
 
 
 # ----------------------------------------------------------------------------- bound
@@ -408,6 +576,12 @@ PolicyDir = Annotated[
     Path | None,
     typer.Option("--policy", help="Exported DQN policy folder (policy.json + policy.npz)."),
 ]
+RunsDir = Annotated[
+    Path | None,
+    typer.Option(
+        "--runs", help="Folder of training runs (fleetbid train --out) for the dashboard."
+    ),
+]
 Tick = Annotated[float, typer.Option("--tick", help="Seconds between auction rounds.")]
 BidWindow = Annotated[float, typer.Option("--bid-window", help="Seconds a round waits for bids.")]
 HeartbeatTimeout = Annotated[
@@ -427,6 +601,28 @@ CommandPort = Annotated[
 TaskPort = Annotated[int, typer.Option("--task-port", help="Task broker port (announcements).")]
 BiddingPort = Annotated[int, typer.Option("--bidding-port", help="Bidding broker port (bids).")]
 Speed = Annotated[float, typer.Option("--speed", help="Robot speed [m/s] (TurtleBot3: 0.26).")]
+Mqtt = Annotated[
+    str | None,
+    typer.Option("--mqtt", help="VDA 5050 master control: MQTT broker mqtt://HOST:PORT."),
+]
+MqttUser = Annotated[str | None, typer.Option("--mqtt-user", help="MQTT user name.")]
+MqttPassword = Annotated[
+    str | None,
+    typer.Option("--mqtt-password", envvar="FLEETBID_MQTT_PASSWORD", help="MQTT password."),
+]
+MqttTls = Annotated[bool, typer.Option("--mqtt-tls", help="Connect to the broker over TLS.")]
+VdaInterface = Annotated[
+    str, typer.Option("--vda5050-interface", help="VDA 5050 interfaceName of the topics.")
+]
+VdaStateTimeout = Annotated[
+    float,
+    typer.Option(
+        "--vda5050-state-timeout", help="State silence [s] after which a vehicle is not used."
+    ),
+]
+VdaAbility = Annotated[
+    int, typer.Option("--vda5050-ability", help="Ability level of VDA 5050 vehicles (0-2).")
+]
 
 SETTINGS_FLAGS = {
     "db": "--db",
@@ -445,6 +641,10 @@ SETTINGS_FLAGS = {
     "command_port": "--command-port",
     "task_port": "--task-port",
     "bidding_port": "--bidding-port",
+    "mqtt": "--mqtt",
+    "vda5050_interface": "--vda5050-interface",
+    "vda5050_state_timeout_s": "--vda5050-state-timeout",
+    "vda5050_ability": "--vda5050-ability",
 }
 
 
@@ -483,6 +683,14 @@ def serve(
     command_port: CommandPort = 5555,
     task_port: TaskPort = 5556,
     bidding_port: BiddingPort = 5557,
+    runs: RunsDir = None,
+    mqtt: Mqtt = None,
+    mqtt_user: MqttUser = None,
+    mqtt_password: MqttPassword = None,
+    mqtt_tls: MqttTls = False,
+    vda5050_interface: VdaInterface = "uagv",
+    vda5050_state_timeout: VdaStateTimeout = 35.0,
+    vda5050_ability: VdaAbility = 0,
 ) -> None:
     """Run the fleet-manager server: REST API, auctioneer, ZeroMQ brokers, database."""
     from fleetbid.service.fleet import Fleet
@@ -505,13 +713,26 @@ def serve(
         command_port=command_port,
         task_port=task_port,
         bidding_port=bidding_port,
+        runs=runs,
+        mqtt=mqtt,
+        mqtt_user=mqtt_user,
+        mqtt_password=mqtt_password,
+        mqtt_tls=mqtt_tls,
+        vda5050_interface=vda5050_interface,
+        vda5050_state_timeout_s=vda5050_state_timeout,
+        vda5050_ability=vda5050_ability,
     )
     from fleetbid.service.db.session import normalize_url
 
     normalize_url(settings.db)  # a bad --db or --policy fails here, with one line
     Fleet._bidder(settings)
+    if settings.mqtt:
+        from fleetbid.service.vda5050.master import parse_mqtt_url
+
+        parse_mqtt_url(settings.mqtt)  # and a bad --mqtt
     err.print(
-        f"fleetbid serve: API http://{host}:{port}/api (OpenAPI /docs), "
+        f"fleetbid serve: dashboard http://{host}:{port}/  API http://{host}:{port}/api "
+        "(OpenAPI /docs), "
         f"command broker tcp://{host}:{command_port}, K={lookahead} N={queue}",
         highlight=False,
     )
@@ -597,6 +818,18 @@ def demo(
     command_port: CommandPort = 5555,
     task_port: TaskPort = 5556,
     bidding_port: BiddingPort = 5557,
+    runs: RunsDir = None,
+    vda5050: Annotated[
+        int,
+        typer.Option("--vda5050", help="Simulated VDA 5050 vehicles (needs --mqtt or a broker)."),
+    ] = 0,
+    mqtt: Mqtt = None,
+    mqtt_user: MqttUser = None,
+    mqtt_password: MqttPassword = None,
+    mqtt_tls: MqttTls = False,
+    vda5050_interface: VdaInterface = "uagv",
+    vda5050_state_timeout: VdaStateTimeout = 35.0,
+    vda5050_ability: VdaAbility = 0,
 ) -> None:
     """Server on SQLite + N robot agents + a SPEC §2 task generator, with a live metrics line."""
     import tempfile
@@ -622,8 +855,111 @@ def demo(
         command_port=command_port,
         task_port=task_port,
         bidding_port=bidding_port,
+        runs=runs,
+        mqtt=mqtt or ("mqtt://127.0.0.1:1883" if vda5050 else None),
+        mqtt_user=mqtt_user,
+        mqtt_password=mqtt_password,
+        mqtt_tls=mqtt_tls,
+        vda5050_interface=vda5050_interface,
+        vda5050_state_timeout_s=vda5050_state_timeout,
+        vda5050_ability=vda5050_ability,
     )
-    run_demo(settings, robots, tasks_per_minute, seed, speed)
+    run_demo(settings, robots, tasks_per_minute, seed, speed, vda5050=vda5050)
+
+
+@app.command("vda5050-sim")
+def vda5050_sim(
+    serial: Annotated[str, typer.Option("--serial", help="serialNumber of the vehicle.")],
+    manufacturer: Annotated[
+        str, typer.Option("--manufacturer", help="manufacturer of the vehicle.")
+    ] = "fleetbid",
+    mqtt: Annotated[
+        str, typer.Option("--mqtt", help="MQTT broker mqtt://HOST:PORT.")
+    ] = "mqtt://127.0.0.1:1883",
+    mqtt_user: MqttUser = None,
+    mqtt_password: MqttPassword = None,
+    mqtt_tls: MqttTls = False,
+    interface: Annotated[
+        str, typer.Option("--interface", help="VDA 5050 interfaceName of the topics.")
+    ] = "uagv",
+    map_file: MapFile = None,
+    position: Annotated[str, typer.Option("--position", help="Start cell X,Y.")] = "0,0",
+    speed: Annotated[float, typer.Option("--speed", help="Speed [m/s].")] = 1.0,
+    action_seconds: Annotated[
+        float, typer.Option("--action-seconds", help="Duration of pick and drop [s].")
+    ] = 1.0,
+    state_interval: Annotated[
+        float, typer.Option("--state-interval", help="Seconds between periodic states.")
+    ] = 1.0,
+    visualization_interval: Annotated[
+        float, typer.Option("--visualization-interval", help="Seconds between visualizations.")
+    ] = 1.0,
+    count: Annotated[
+        int, typer.Option("--count", help="Vehicles in this process (serials S-1 … S-N).")
+    ] = 1,
+    fail_action: Annotated[
+        str | None, typer.Option("--fail-action", help="Fault: the first pick/drop/any fails.")
+    ] = None,
+    fatal_after: Annotated[
+        float | None, typer.Option("--fatal-after", help="Fault: a FATAL error after S seconds.")
+    ] = None,
+    disconnect_after: Annotated[
+        float | None,
+        typer.Option("--disconnect-after", help="Fault: drop the connection after S seconds."),
+    ] = None,
+    reconnect_after: Annotated[
+        float | None,
+        typer.Option("--reconnect-after", help="With --disconnect-after: reconnect after S s."),
+    ] = None,
+) -> None:
+    """A simulated VDA 5050 vehicle (or --count of them) that follows released orders."""
+    import logging
+
+    from fleetbid.robot.vda5050_sim import SimConfig, run_sim
+    from fleetbid.service.vda5050.master import parse_mqtt_url
+
+    parse_mqtt_url(mqtt)
+    try:
+        px, py = (int(v) for v in position.split(","))
+    except ValueError:
+        raise ConfigError("--position", f"expected X,Y cells, got {position!r}") from None
+    if fail_action not in (None, "pick", "drop", "any"):
+        raise ConfigError("--fail-action", f"expected pick, drop or any, got {fail_action!r}")
+    if count < 1:
+        raise ConfigError("--count", f"must be >= 1, got {count}")
+    for flag, value in (("--speed", speed), ("--state-interval", state_interval)):
+        if value <= 0:
+            raise ConfigError(flag, f"must be > 0, got {value}")
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(message)s")
+    cfg = SimConfig(
+        serial=serial,
+        manufacturer=manufacturer,
+        mqtt=mqtt,
+        user=mqtt_user,
+        password=mqtt_password,
+        tls=mqtt_tls,
+        interface=interface,
+        map=map_file,
+        position=(px, py),
+        speed=speed,
+        action_s=action_seconds,
+        state_s=state_interval,
+        visualization_s=visualization_interval,
+        count=count,
+        fail_action=fail_action,
+        fatal_after=fatal_after,
+        disconnect_after=disconnect_after,
+        reconnect_after=reconnect_after,
+    )
+    from fleetbid.robot.vda5050_sim import make_vehicles
+
+    make_vehicles(cfg)  # a bad --map or --position fails here, with one line
+    err.print(
+        f"fleetbid vda5050-sim: {manufacturer}/{serial} x{count} -> {mqtt} "
+        f"({interface}/v2/{manufacturer}/{serial}/…)",
+        highlight=False,
+    )
+    run_sim(cfg)
 
 
 # ----------------------------------------------------------------------------- entry point

@@ -55,18 +55,22 @@ def make_setup(
     return EvalSetup(config=config, episodes=episodes, seed=seed, scenario=scenario)
 
 
-def parse_dispatchers(text: str) -> list[str]:
-    """``"a,b"`` → ``["a", "b"]``; unknown or duplicate names raise ``ConfigError``."""
+def parse_dispatchers(text: str, policy: Any = None) -> list[str]:
+    """``"a,b"`` → ``["a", "b"]``; unknown or duplicate names raise ``ConfigError``.
+
+    ``dqn`` is known when a loaded ``policy`` (:func:`fleetbid.core.policy.load_policy`) is given.
+    """
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise ConfigError("--dispatcher", "expected one name or a comma-separated list")
     known = sorted(DISPATCHERS)
     for n in names:
         if n in LEARNED_DISPATCHERS:
-            raise ConfigError(
-                "--dispatcher",
-                f"{n!r} needs a trained policy (fleetbid train), which this version does not ship",
-            )
+            if policy is None:
+                raise ConfigError(
+                    "--dispatcher", f"{n!r} needs --policy DIR (a folder fleetbid train wrote)"
+                )
+            continue
         if n not in DISPATCHERS:
             raise ConfigError(
                 "--dispatcher", f"unknown dispatcher {n!r} (known: {', '.join(known)})"
@@ -78,10 +82,15 @@ def parse_dispatchers(text: str) -> list[str]:
 
 
 def run_episode(
-    inst: Instance, config: EnvConfig, dispatcher: str, seed: int, episode: int
+    inst: Instance,
+    config: EnvConfig,
+    dispatcher: str,
+    seed: int,
+    episode: int,
+    policy: Any = None,
 ) -> ReferenceSim:
-    """One episode of ``dispatcher`` on ``inst``; returns the finished simulation."""
-    bidder = get_dispatcher(dispatcher)
+    """One episode of ``dispatcher`` on ``inst`` (``dqn``: the loaded ``policy``, ε = 0)."""
+    bidder = policy if dispatcher in LEARNED_DISPATCHERS else get_dispatcher(dispatcher)
     rng = np.random.default_rng([seed, episode, DISPATCH_STREAM])
     sim = ReferenceSim(inst, config.lookahead, config.queue, config.horizon)
     sim.run(lambda view: bidder(view, rng))
@@ -102,13 +111,14 @@ def evaluate(
     setup: EvalSetup,
     dispatchers: Sequence[str],
     on_episode: Callable[[str, int], None] | None = None,
+    policy: Any = None,
 ) -> list[DispatcherResult]:
     """Run every dispatcher on episodes ``0 … E-1`` of ``setup`` (common random numbers)."""
     results = []
     for name in dispatchers:
         res = DispatcherResult(name)
         for e in range(setup.episodes):
-            sim = run_episode(setup.instance(e), setup.config, name, setup.seed, e)
+            sim = run_episode(setup.instance(e), setup.config, name, setup.seed, e, policy)
             res.per_episode.append(reference_metrics(sim))
             if on_episode is not None:
                 on_episode(name, e)

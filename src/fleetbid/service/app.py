@@ -10,10 +10,11 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.responses import JSONResponse
 
 from fleetbid import __version__
 from fleetbid.service.api.routes import robots, system, tasks
+from fleetbid.service.dashboard import live, pages
 from fleetbid.service.errors import Invalid, ServiceError
 from fleetbid.service.fleet import Fleet
 
@@ -23,9 +24,11 @@ def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if start:
             fleet.start()
+        app.state.live.start()
         try:
             yield
         finally:
+            app.state.live.stop()
             if start:
                 fleet.stop()
 
@@ -39,6 +42,7 @@ def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.fleet = fleet
+    app.state.live = live.LiveFeed(fleet)
 
     @app.exception_handler(ServiceError)
     async def service_error(_request: Request, exc: ServiceError) -> JSONResponse:
@@ -46,10 +50,12 @@ def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
             return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail()})
         return JSONResponse(status_code=exc.status_code, content={"detail": exc.message})
 
-    @app.get("/", include_in_schema=False)
-    def root() -> RedirectResponse:
-        return RedirectResponse("/docs")
-
-    for module in (tasks, robots, system):
+    for module in (tasks, robots, system, live):
         app.include_router(module.router, prefix="/api")
+    if fleet.settings.mqtt:  # VDA 5050 master control (docs/vda5050.md)
+        from fleetbid.service.vda5050.routes import router as vda5050_router
+
+        app.include_router(vda5050_router, prefix="/api")
+    app.include_router(pages.router)
+    app.mount("/dashboard", pages.static_files(), name="dashboard")
     return app

@@ -22,7 +22,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
@@ -30,12 +32,12 @@ from sqlalchemy import Table, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from fleetbid.core.auction import apply_lookahead_rule
-from fleetbid.core.dispatchers import dispatch_round, mask_bids
+from fleetbid.core.dispatchers import DISPATCHERS, dispatch_round, mask_bids
 from fleetbid.core.types import AuctionView
 from fleetbid.service import protocol
 from fleetbid.service.db.models import AMR, BUSY, HELD_STATES, IDLE, QUEUED, AuctionRound, Bid, Task
 from fleetbid.service.robots import sweep_offline
-from fleetbid.service.schemas import AuctioneerPublic, AwardPublic, RoundPublic
+from fleetbid.service.schemas import AuctioneerPublic, AwardPublic, RoundMatrix, RoundPublic
 from fleetbid.service.tasks import award_many, iso, task_info
 
 if TYPE_CHECKING:
@@ -147,6 +149,9 @@ def _info(view: AuctionView, state: LiveState, k: int) -> protocol.TaskInfo:
     )
 
 
+MATRICES = 50  # the last rounds whose full bid matrices are kept in memory (dashboard)
+
+
 def sub_view(view: AuctionView, rows: np.ndarray) -> AuctionView:
     """The view restricted to some agents (the robots the server bids for)."""
     return AuctionView(
@@ -178,6 +183,30 @@ class Auctioneer:
         self._stop = threading.Event()
         self._round_lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        # "mixed": robots that bid on board bid, the server bids for the rest;
+        # "server": the server's dispatcher bids for every robot (on-board bids are not asked).
+        self.bidding = "mixed"
+        self.matrices: deque[RoundMatrix] = deque(maxlen=MATRICES)
+
+    def set_bidder(self, dispatcher: str | None, policy: Path | None, bidding: str | None) -> None:
+        """Switch the server-side bidder (a SPEC §5 rule or a policy folder) between rounds."""
+        from fleetbid.robot.bid_generator import load_bidder
+
+        with self._round_lock:
+            if policy is not None:
+                self.fleet.server_bidder = load_bidder(None, policy)
+                self.fleet.bidder_name = f"policy:{policy}"
+            elif dispatcher is not None:
+                self.fleet.server_bidder = load_bidder(dispatcher, None)
+                self.fleet.bidder_name = dispatcher
+            if bidding is not None:
+                self.bidding = bidding
+
+    def matrix(self, round_id: int) -> RoundMatrix | None:
+        for m in self.matrices:
+            if m.id == round_id:
+                return m
+        return None
 
     def start(self) -> None:
         with self.fleet.session() as s:
@@ -231,7 +260,7 @@ class Auctioneer:
                 state = _live_state(fleet, s, fleet.now())
                 if state is None:
                     return None
-                if "robot" in state.bidder:
+                if "robot" in state.bidder and self.bidding == "mixed":
                     infos = [
                         task_info(fleet, t)
                         for t in s.scalars(select(Task).where(Task.id.in_(state.task_ids)))
@@ -269,7 +298,9 @@ class Auctioneer:
                 return None
             view = state.view
             bids = np.zeros((view.num_agents, view.num_slots), dtype=np.int64)
-            source = np.array(state.bidder)
+            source = np.array(
+                state.bidder if self.bidding == "mixed" else ["server"] * len(state.bidder)
+            )
             server_rows = np.flatnonzero(source == "server")
             if server_rows.size:
                 bids[server_rows] = fleet.server_bidder(sub_view(view, server_rows), self.rng)
@@ -284,7 +315,22 @@ class Auctioneer:
                     if k is not None:
                         bids[j, k] = e.level
             winners = dispatch_round(view, bids)
-            kept = apply_lookahead_rule(mask_bids(view, bids))
+            masked = mask_bids(view, bids)
+            kept = apply_lookahead_rule(masked)
+            self.matrices.append(
+                RoundMatrix(
+                    id=round_id,
+                    t=view.t,
+                    dispatcher=fleet.bidder_name,
+                    bidding=self.bidding,
+                    robots=state.robot_ids,
+                    tasks=state.task_ids,
+                    source=[str(x) for x in source.tolist()],
+                    bids=masked.tolist(),
+                    kept=kept.tolist(),
+                    winners=[state.robot_ids[j] if j >= 0 else None for j in winners.tolist()],
+                )
+            )
             rows_j, rows_k = np.nonzero(kept)
             won = winners[rows_k] == rows_j
             awards = [(k, int(j)) for k, j in enumerate(winners.tolist()) if j >= 0]
@@ -371,6 +417,8 @@ class Auctioneer:
             dispatcher=self.fleet.bidder_name,
             paused=run.paused,
             rounds=self._next_id - 1,
+            bidding=self.bidding,
+            dispatchers=sorted(DISPATCHERS),
         )
 
 

@@ -113,6 +113,33 @@ class Demo:
             proc.start()
             self.procs.append(proc)
 
+    def start_vda5050(self, settings: Settings, count: int) -> None:
+        """``count`` simulated VDA 5050 vehicles in one process (serials ``vda-1`` …)."""
+        from fleetbid.robot.vda5050_sim import SimConfig, run_sim
+
+        cfg = SimConfig(
+            serial="vda",
+            mqtt=settings.mqtt or "mqtt://127.0.0.1:1883",
+            user=settings.mqtt_user,
+            password=settings.mqtt_password,
+            tls=settings.mqtt_tls,
+            interface=settings.vda5050_interface,
+            map=settings.map,
+            position=(0, 0),
+            speed=self.speed,
+            action_s=2.0,
+            count=count,
+        )
+        ctx = multiprocessing.get_context("spawn")
+        proc = ctx.Process(target=run_sim, args=(cfg,), name="vda5050-sim", daemon=False)
+        proc.start()
+        self.procs.append(proc)
+        print(
+            f"  VDA 5050: {count} simulated vehicles (vda-1 …) on {cfg.mqtt}, "
+            f"topics {cfg.interface}/v2/fleetbid/…; status at {self.api}/api/vda5050",
+            flush=True,
+        )
+
     def stop_robots(self) -> None:
         for p in self.procs:
             if p.is_alive() and p.pid is not None:
@@ -178,7 +205,12 @@ def live_text(m: dict[str, Any], posted: int) -> str:
 
 
 def run_demo(
-    settings: Settings, robots: int, per_minute: float | None, seed: int, speed: float
+    settings: Settings,
+    robots: int,
+    per_minute: float | None,
+    seed: int,
+    speed: float,
+    vda5050: int = 0,
 ) -> None:
     from fleetbid.service.server import build_server, interrupt_on_sigterm
 
@@ -201,8 +233,11 @@ def run_demo(
         demo.start_robots(
             fleet.brokers.endpoints["command"], fleet.world.grid, fleet.world.cell_size
         )
+        if vda5050 > 0 and settings.mqtt:
+            demo.start_vda5050(settings, vda5050)
         print(
-            f"fleetbid demo: API {demo.api}/api  (OpenAPI {demo.api}/docs; no dashboard yet)\n"
+            f"fleetbid demo: dashboard {demo.api}/  API {demo.api}/api  "
+            f"(OpenAPI {demo.api}/docs)\n"
             f"  database {fleet.engine.url.render_as_string(hide_password=True)}  "
             f"robots {robots}  tasks/min {rate:.2f}  step {fleet.step_s:.2f} s  seed {seed}\n"
             f"  Ctrl-C stops everything.",

@@ -13,7 +13,9 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
+from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session
@@ -25,6 +27,9 @@ from fleetbid.service.db.session import make_engine, make_sessionmaker, upgrade
 from fleetbid.service.settings import Settings
 from fleetbid.service.world import WorldMap, load_map
 from fleetbid.sim.types import ConfigError
+
+if TYPE_CHECKING:
+    from fleetbid.service.vda5050.master import MasterController
 
 log = logging.getLogger("fleetbid.service")
 
@@ -59,6 +64,11 @@ class Fleet:
         )
         self.brokers = Brokers(self)
         self.auctioneer = Auctioneer(self)
+        self.vda5050: MasterController | None = None
+        if settings.mqtt:
+            from fleetbid.service.vda5050.master import MasterController
+
+            self.vda5050 = MasterController(self)
         self.running = False
 
     @staticmethod
@@ -95,6 +105,12 @@ class Fleet:
                 self.brokers.start()
             except OSError as exc:
                 raise ConfigError("--command-port/--task-port/--bidding-port", str(exc)) from None
+            if self.vda5050 is not None:
+                try:
+                    self.vda5050.start()
+                except ConfigError:
+                    self.brokers.stop()
+                    raise
             self.auctioneer.start()
         log.info(
             "fleetbid service: db=%s K=%d N=%d bidder=%s step=%.3fs",
@@ -108,6 +124,8 @@ class Fleet:
     def stop(self) -> None:
         self.running = False
         self.auctioneer.stop()
+        if self.vda5050 is not None:
+            self.vda5050.stop()
         self.brokers.stop()
         self.engine.dispose()
 
@@ -116,6 +134,14 @@ class Fleet:
             for key in ("lookahead", "queue"):
                 s.merge(ServiceState(key=key, value=str(getattr(self.run, key))))
             s.commit()
+
+    def send(self, robot_id: str, msg: BaseModel) -> None:
+        """Tell one robot something: a VDA 5050 vehicle through the master controller, any
+        other robot over the Command broker (non-blocking, safe inside a transaction)."""
+        if self.vda5050 is not None and self.vda5050.owns(robot_id):
+            self.vda5050.command(robot_id, msg)
+        else:
+            self.brokers.send(robot_id, msg)
 
     # ------------------------------------------------------------------ helpers
 

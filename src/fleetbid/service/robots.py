@@ -301,7 +301,7 @@ def remove(fleet: Fleet, robot_id: str) -> RobotPublic:
         robot.status = REMOVED
         s.flush()
         out = _public(s, robot)
-    fleet.brokers.send(robot_id, protocol.Error(reason="removed by operator", reregister=False))
+    fleet.send(robot_id, protocol.Error(reason="removed by operator", reregister=False))
     return out
 
 
@@ -325,7 +325,7 @@ def set_paused(fleet: Fleet, robot_id: str, paused: bool) -> RobotPublic:
             )
         s.flush()
         out = _public(s, robot)
-    fleet.brokers.send(robot_id, protocol.Pause() if paused else protocol.Resume())
+    fleet.send(robot_id, protocol.Pause() if paused else protocol.Resume())
     return out
 
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 Key = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:\-]+$")]
 Location = tuple[int, int] | str
@@ -168,18 +168,38 @@ class AuctioneerPublic(BaseModel):
     dispatcher: str
     paused: bool
     rounds: int
+    bidding: str = "mixed"
+    dispatchers: list[str] = Field(default_factory=list, description="SPEC §5 rules to pick.")
 
 
 class AuctioneerUpdate(BaseModel):
-    """Change K, N, the tick or pause the auctioneer at run time."""
+    """Change K, N, the tick, pause the auctioneer, or switch the server-side bidder at run
+    time. ``dispatcher``: a SPEC §5 rule; ``policy``: the name of a run under ``--runs`` whose
+    exported policy to load; ``bidding``: ``mixed`` (robots that bid on board do, the server
+    bids for the rest) or ``server`` (the server's dispatcher bids for every robot)."""
 
     model_config = ConfigDict(extra="forbid")
+
+    dispatcher: str | None = None
+    policy: Key | None = None
+    bidding: Literal["mixed", "server"] | None = None
 
     lookahead: Annotated[int, Field(ge=1)] | None = None
     queue: Annotated[int, Field(ge=0)] | None = None
     tick_s: Annotated[float, Field(gt=0)] | None = None
     bid_window_s: Annotated[float, Field(ge=0)] | None = None
     paused: bool | None = None
+
+    @field_validator("dispatcher")
+    @classmethod
+    def _known_dispatcher(cls, value: str | None) -> str | None:
+        from fleetbid.core.dispatchers import DISPATCHERS
+
+        if value is not None and value not in DISPATCHERS:
+            raise ValueError(
+                f"unknown dispatcher {value!r} (known: {', '.join(sorted(DISPATCHERS))})"
+            )
+        return value
 
 
 class AwardPublic(BaseModel):
@@ -200,6 +220,54 @@ class RoundPublic(BaseModel):
     bids: int
     awards: list[AwardPublic]
     duration_ms: float
+
+
+class RoundMatrix(BaseModel):
+    """One round's full bid matrix (robots x look-ahead tasks), as the report's Tables 1-4:
+    ``bids`` after the ability/capacity mask, ``kept`` after the look-ahead rule (each robot's
+    highest bid only, the others zeroed), and each task's winner (``None``: not awarded)."""
+
+    id: int
+    t: int
+    dispatcher: str
+    bidding: str
+    robots: list[str]
+    tasks: list[str]
+    source: list[str]
+    bids: list[list[int]]
+    kept: list[list[int]]
+    winners: list[str | None]
+
+
+class RunSummary(BaseModel):
+    """A training run under ``--runs``: its metrics columns, their last values, its config."""
+
+    name: str
+    episodes: int
+    columns: list[str]
+    last: dict[str, float | None]
+    has_policy: bool
+    modified: float
+    config: dict[str, Any]
+
+
+class RunCurves(BaseModel):
+    """A run's ``metrics.csv`` by column (one value per episode; ``None`` where missing)."""
+
+    summary: RunSummary
+    metrics: dict[str, list[float | None]]
+
+
+class KpiSample(BaseModel):
+    """The live SPEC §4 metrics at one time (the dashboard's charts over the last hour)."""
+
+    at: float
+    completed: int
+    completed_per_hour: float | None
+    leadtime_mean: float | None
+    delay_mean: float | None
+    late_rate: float | None
+    norm_distance: float | None
 
 
 class MetricsPublic(BaseModel):

@@ -59,6 +59,7 @@ def build_server(settings: Settings) -> tuple[Any, Any]:
         port=settings.port,
         log_level="warning",
         access_log=False,
+        timeout_graceful_shutdown=2,  # an open dashboard stream must not hold a shutdown
     )
     return fleet, uvicorn.Server(config)
 

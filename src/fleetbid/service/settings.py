@@ -45,6 +45,9 @@ class Settings(BaseSettings):
         None, description="Exported DQN policy folder (policy.npz + policy.json)."
     )
     seed: int = Field(0, description="Seed of the server-side random bidder.")
+    runs: Path | None = Field(
+        None, description="Folder of training runs (fleetbid train --out) the dashboard shows."
+    )
     tick_s: float = Field(0.5, gt=0, description="Seconds between auction rounds.")
     bid_window_s: float = Field(0.2, ge=0, description="Seconds a round waits for robots' bids.")
     heartbeat_timeout_s: float = Field(
@@ -64,6 +67,25 @@ class Settings(BaseSettings):
     )
     horizon: int = Field(
         1000, ge=1, description="Steps that scale the clock in policy observations."
+    )
+
+    mqtt: str | None = Field(
+        None, description="VDA 5050 master control: MQTT broker mqtt://HOST:PORT (off if unset)."
+    )
+    mqtt_user: str | None = Field(None, description="MQTT user name.")
+    mqtt_password: str | None = Field(None, description="MQTT password.")
+    mqtt_tls: bool = Field(False, description="Connect to the MQTT broker over TLS.")
+    vda5050_interface: str = Field("uagv", description="VDA 5050 interfaceName of the topics.")
+    vda5050_major: str = Field("v2", description="VDA 5050 majorVersion of the topics.")
+    vda5050_version: str = Field("2.0.0", description="VDA 5050 version in message headers.")
+    vda5050_state_timeout_s: float = Field(
+        35.0, gt=0, description="State silence after which a VDA 5050 vehicle is not dispatched."
+    )
+    vda5050_ability: int = Field(
+        0, ge=0, le=2, description="Ability level of VDA 5050 vehicles (SPEC §2)."
+    )
+    vda5050_vehicles: str | None = Field(
+        None, description="Only these vehicles join: MANUFACTURER/SERIAL,… (default: any)."
     )
 
     @model_validator(mode="after")

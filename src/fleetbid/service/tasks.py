@@ -350,7 +350,7 @@ def award(
     task.assign_at = now
     task.hold_order = (last or 0) + 1
     s.add(Assignment(task_id=task.id, robot_id=robot.id, round_id=round_id, cause=cause, at=now))
-    fleet.brokers.send(robot.id, protocol.Assign(task=task_info(fleet, task)))
+    fleet.send(robot.id, protocol.Assign(task=task_info(fleet, task)))
 
 
 def award_many(
@@ -402,7 +402,7 @@ def award_many(
         ],
     )
     for t, r, _ in awards:
-        fleet.brokers.send(r, protocol.Assign(task=t.model_copy(update={"status": ASSIGNED})))
+        fleet.send(r, protocol.Assign(task=t.model_copy(update={"status": ASSIGNED})))
 
 
 def _end_assignment(s: Session, task: Task, now: float, outcome: str) -> None:
@@ -439,7 +439,7 @@ def cancel_task(fleet: Fleet, task_id: str, cause: str = "cancelled by operator"
         task.ended_at = now
         if holder is not None:
             _end_assignment(s, task, now, CANCELLED)
-            fleet.brokers.send(holder, protocol.Cancel(task=task.id, reason=cause))
+            fleet.send(holder, protocol.Cancel(task=task.id, reason=cause))
         return to_public(fleet, s, task)
 
 
@@ -452,7 +452,7 @@ def requeue(fleet: Fleet, s: Session, task: Task, now: float, cause: str) -> Non
     task.assign_at = None
     task.hold_order = None
     if holder is not None:
-        fleet.brokers.send(holder, protocol.Cancel(task=task.id, reason=cause))
+        fleet.send(holder, protocol.Cancel(task=task.id, reason=cause))
 
 
 def fail(fleet: Fleet, s: Session, task: Task, now: float, cause: str) -> None:
@@ -461,7 +461,7 @@ def fail(fleet: Fleet, s: Session, task: Task, now: float, cause: str) -> None:
     _end_assignment(s, task, now, FAILED)
     task.ended_at = now
     if holder is not None:
-        fleet.brokers.send(holder, protocol.Cancel(task=task.id, reason=cause))
+        fleet.send(holder, protocol.Cancel(task=task.id, reason=cause))
 
 
 def progress(fleet: Fleet, robot_id: str, task_id: str, event: str, reason: str = "") -> bool:

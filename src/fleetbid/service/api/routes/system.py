@@ -11,7 +11,9 @@ from fleetbid import __version__
 from fleetbid.service import robots
 from fleetbid.service.api.deps import FleetDep
 from fleetbid.service.auctioneer import recent_rounds
+from fleetbid.service.dashboard.runs import run_dir
 from fleetbid.service.db.session import current_revision
+from fleetbid.service.errors import Invalid, NotFound
 from fleetbid.service.metrics import live_metrics
 from fleetbid.service.schemas import (
     AuctioneerPublic,
@@ -21,8 +23,10 @@ from fleetbid.service.schemas import (
     HealthPublic,
     MapPublic,
     MetricsPublic,
+    RoundMatrix,
     RoundPublic,
 )
+from fleetbid.sim.types import ConfigError
 
 router = APIRouter(tags=["system"])
 
@@ -34,8 +38,20 @@ def get_auctioneer(fleet: FleetDep) -> AuctioneerPublic:
 
 @router.patch("/auctioneer", response_model=AuctioneerPublic)
 def update_auctioneer(fleet: FleetDep, body: AuctioneerUpdate) -> AuctioneerPublic:
-    """Change K, N, the tick or the bid window, or pause the auctioneer, at run time."""
-    for key, value in body.model_dump(exclude_none=True).items():
+    """Change K, N, the tick or the bid window, pause the auctioneer, or switch the
+    server-side bidder (``dispatcher``, ``policy`` = a run under ``--runs``, ``bidding``),
+    at run time."""
+    changes = body.model_dump(exclude_none=True)
+    bidder = {key: changes.pop(key, None) for key in ("dispatcher", "policy", "bidding")}
+    policy = None
+    if bidder["policy"] is not None:
+        policy = run_dir(fleet, bidder["policy"], "policy")
+    if any(v is not None for v in bidder.values()):
+        try:
+            fleet.auctioneer.set_bidder(bidder["dispatcher"], policy, bidder["bidding"])
+        except ConfigError as exc:
+            raise Invalid("policy" if policy is not None else "dispatcher", exc.reason) from None
+    for key, value in changes.items():
         setattr(fleet.run, key, value)
     fleet.save_run_config()
     return fleet.auctioneer.public()
@@ -60,6 +76,16 @@ def list_rounds(
 ) -> list[RoundPublic]:
     """The newest rounds first, with their awards and durations."""
     return recent_rounds(fleet, limit)
+
+
+@router.get("/rounds/{round_id}/matrix", response_model=RoundMatrix)
+def round_matrix(fleet: FleetDep, round_id: int) -> RoundMatrix:
+    """A recent round's full bid matrix before and after the look-ahead rule, and its winners
+    (the last rounds only, kept in memory; 404 for older ones)."""
+    m = fleet.auctioneer.matrix(round_id)
+    if m is None:
+        raise NotFound(f"round {round_id} is not among the last rounds kept in memory")
+    return m
 
 
 @router.get("/metrics", response_model=MetricsPublic)
