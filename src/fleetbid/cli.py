@@ -648,6 +648,40 @@ SETTINGS_FLAGS = {
 }
 
 
+#: ``serve``/``demo`` parameter name → settings field (the options both commands share).
+SERVER_OPTIONS = {
+    "db": "db",
+    "host": "host",
+    "port": "port",
+    "lookahead": "lookahead",
+    "queue": "queue",
+    "dispatcher": "dispatcher",
+    "policy": "policy",
+    "tick": "tick_s",
+    "bid_window": "bid_window_s",
+    "heartbeat_timeout": "heartbeat_timeout_s",
+    "map_file": "map",
+    "speed": "speed",
+    "step_seconds": "step_s",
+    "command_port": "command_port",
+    "task_port": "task_port",
+    "bidding_port": "bidding_port",
+    "runs": "runs",
+    "mqtt": "mqtt",
+    "mqtt_user": "mqtt_user",
+    "mqtt_password": "mqtt_password",
+    "mqtt_tls": "mqtt_tls",
+    "vda5050_interface": "vda5050_interface",
+    "vda5050_state_timeout": "vda5050_state_timeout_s",
+    "vda5050_ability": "vda5050_ability",
+}
+
+
+def _server_options(params: dict[str, Any]) -> dict[str, Any]:
+    """The settings values of a ``serve``/``demo`` call, from its parameters."""
+    return {field: params[name] for name, field in SERVER_OPTIONS.items()}
+
+
 def _settings(**values: Any) -> Any:
     from pydantic import ValidationError
 
@@ -696,32 +730,7 @@ def serve(
     from fleetbid.service.fleet import Fleet
     from fleetbid.service.server import serve as run_server
 
-    settings = _settings(
-        db=db,
-        host=host,
-        port=port,
-        lookahead=lookahead,
-        queue=queue,
-        dispatcher=dispatcher,
-        policy=policy,
-        tick_s=tick,
-        bid_window_s=bid_window,
-        heartbeat_timeout_s=heartbeat_timeout,
-        map=map_file,
-        speed=speed,
-        step_s=step_seconds,
-        command_port=command_port,
-        task_port=task_port,
-        bidding_port=bidding_port,
-        runs=runs,
-        mqtt=mqtt,
-        mqtt_user=mqtt_user,
-        mqtt_password=mqtt_password,
-        mqtt_tls=mqtt_tls,
-        vda5050_interface=vda5050_interface,
-        vda5050_state_timeout_s=vda5050_state_timeout,
-        vda5050_ability=vda5050_ability,
-    )
+    settings = _settings(**_server_options(locals()))
     from fleetbid.service.db.session import normalize_url
 
     normalize_url(settings.db)  # a bad --db or --policy fails here, with one line
@@ -838,32 +847,9 @@ def demo(
 
     if db is None:
         db = f"sqlite:///{Path(tempfile.mkdtemp(prefix='fleetbid-demo-')) / 'fleetbid.db'}"
-    settings = _settings(
-        db=db,
-        host=host,
-        port=port,
-        lookahead=lookahead,
-        queue=queue,
-        dispatcher=dispatcher,
-        policy=policy,
-        tick_s=tick,
-        bid_window_s=bid_window,
-        heartbeat_timeout_s=heartbeat_timeout,
-        map=map_file,
-        speed=speed,
-        step_s=step_seconds,
-        command_port=command_port,
-        task_port=task_port,
-        bidding_port=bidding_port,
-        runs=runs,
-        mqtt=mqtt or ("mqtt://127.0.0.1:1883" if vda5050 else None),
-        mqtt_user=mqtt_user,
-        mqtt_password=mqtt_password,
-        mqtt_tls=mqtt_tls,
-        vda5050_interface=vda5050_interface,
-        vda5050_state_timeout_s=vda5050_state_timeout,
-        vda5050_ability=vda5050_ability,
-    )
+    options = _server_options(locals())
+    options["mqtt"] = mqtt or ("mqtt://127.0.0.1:1883" if vda5050 else None)
+    settings = _settings(**options)
     run_demo(settings, robots, tasks_per_minute, seed, speed, vda5050=vda5050)
 
 
