@@ -10,6 +10,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from fleetbid import __version__
@@ -49,6 +50,15 @@ def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
         if isinstance(exc, Invalid):
             return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail()})
         return JSONResponse(status_code=exc.status_code, content={"detail": exc.message})
+
+    @app.exception_handler(RequestValidationError)
+    async def request_invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's shape without ``input`` and ``ctx``: a NaN there made the 422 a 500 (issue 8)
+        detail = [
+            {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": str(e["type"])}
+            for e in exc.errors()
+        ]
+        return JSONResponse(status_code=422, content={"detail": detail})
 
     for module in (tasks, robots, system, live):
         app.include_router(module.router, prefix="/api")

@@ -231,7 +231,13 @@ class Auctioneer:
                     self.run_round()
             except Exception:
                 log.exception("auctioneer: round failed")
-            self._stop.wait(max(0.0, self.fleet.run.tick_s - (time.monotonic() - t0)))
+            # in slices, so that a tick changed at run time (PATCH /api/auctioneer) applies at
+            # once rather than after the old one, which may be an hour (issue 8)
+            while not self._stop.is_set():
+                left = self.fleet.run.tick_s - (time.monotonic() - t0)
+                if left <= 0:
+                    break
+                self._stop.wait(min(left, 0.25))
 
     # ------------------------------------------------------------------ bids from robots
 

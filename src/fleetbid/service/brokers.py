@@ -26,6 +26,7 @@ import zmq
 from pydantic import BaseModel
 
 from fleetbid.service import protocol
+from fleetbid.service.errors import Invalid, ServiceError
 from fleetbid.service.robots import HeartbeatBuffer, Report, flush_heartbeats
 from fleetbid.service.tasks import log_event
 
@@ -204,7 +205,10 @@ class Brokers:
         if msg.robot != sender:
             self._reject("invalid", f"robot {msg.robot!r} sent with identity {sender!r}", sender)
             return
-        self._handle(ident, msg)
+        try:
+            self._handle(ident, msg)
+        except ServiceError as exc:  # e.g. deregister of an unknown robot, an off-grid register
+            self._reject("invalid", exc.message, sender)
 
     def _reply(self, ident: bytes, msg: BaseModel) -> None:
         self._outbox.put((ident, protocol.encode(msg)))
@@ -233,6 +237,11 @@ class Brokers:
                 ),
             )
         elif isinstance(msg, protocol.Heartbeat):
+            try:
+                robots.check_position(fleet, msg.position)
+            except Invalid as exc:
+                self._reject("invalid", exc.message, msg.robot)
+                return
             self.heartbeats.put(
                 msg.robot,
                 Report(msg.position, msg.battery, msg.status, msg.distance, fleet.now(), msg.tasks),

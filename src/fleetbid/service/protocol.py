@@ -36,7 +36,7 @@ Ability = Annotated[int, Field(ge=0, le=2)]
 
 
 class _Msg(BaseModel):
-    model_config = ConfigDict(extra="ignore", frozen=True)
+    model_config = ConfigDict(extra="ignore", frozen=True, allow_inf_nan=False)
 
     v: Literal[1] = 1
 
@@ -61,7 +61,7 @@ class TaskInfo(BaseModel):
 class Register(_Msg):
     type: Literal["register"] = "register"
     robot: RobotId
-    name: str = ""
+    name: Annotated[str, Field(max_length=128)] = ""  # amr.name is 128 characters
     ability: Ability = 0
     position: Position
     battery: float = Field(1.0, ge=0.0, le=1.0)
@@ -218,9 +218,11 @@ def _parse(frame: bytes, adapter: TypeAdapter[Any]) -> Any:
         data = json.loads(frame)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BadMessage("malformed", f"not JSON ({exc})") from None
+    except RecursionError:
+        raise BadMessage("malformed", "JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise BadMessage("malformed", "not a JSON object")
-    if data.get("v") != VERSION:
+    if data.get("v") != VERSION or isinstance(data.get("v"), bool):
         raise BadMessage("version", f"expected v={VERSION}, got {json.dumps(data.get('v'))}")
     try:
         return adapter.validate_python(data)

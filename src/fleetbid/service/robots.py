@@ -9,6 +9,7 @@ not picked up go back to the queue (:func:`sweep_offline`).
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,7 +30,7 @@ from fleetbid.service.db.models import (
     REMOVED,
     Task,
 )
-from fleetbid.service.errors import NotFound
+from fleetbid.service.errors import Invalid, NotFound
 from fleetbid.service.fleet import Fleet
 from fleetbid.service.schemas import RobotCreate, RobotPublic, RobotState
 from fleetbid.service.tasks import fail, held_tasks, iso, log_event, requeue, task_info
@@ -100,6 +101,15 @@ def get_robot(fleet: Fleet, robot_id: str) -> RobotPublic:
         return _public(s, _get(s, robot_id))
 
 
+def check_position(fleet: Fleet, position: tuple[float, float], field: str = "position") -> None:
+    """``Invalid`` unless the position is finite and its cell on the map's grid (a robot far
+    off the grid overflowed the auction's int64 arrays and stopped every round: issue 8)."""
+    x, y = position
+    if not (math.isfinite(x) and math.isfinite(y) and fleet.world.on_grid((round(x), round(y)))):
+        w, h = fleet.world.grid
+        raise Invalid(field, f"position [{x}, {y}] is not on the {w} x {h} grid")
+
+
 def register(
     fleet: Fleet,
     robot_id: str,
@@ -110,6 +120,7 @@ def register(
     bidder: str,
 ) -> tuple[RobotPublic, list[protocol.TaskInfo], bool]:
     """Add a robot, or bring a known one back (same agent index); ``(robot, held, paused)``."""
+    check_position(fleet, position)
     with fleet.writing() as s:
         now = fleet.now()
         robot = s.scalar(select(AMR).where(AMR.id == robot_id))
@@ -165,6 +176,7 @@ def register_rest(fleet: Fleet, body: RobotCreate) -> RobotPublic:
 
 def report_rest(fleet: Fleet, robot_id: str, body: RobotState) -> RobotPublic:
     """A robot that talks REST reports its state (counts as a heartbeat)."""
+    check_position(fleet, body.position)
     with fleet.session() as s:
         _get(s, robot_id)
     apply_reports(

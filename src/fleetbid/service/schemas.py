@@ -184,10 +184,11 @@ class AuctioneerUpdate(BaseModel):
     policy: Key | None = None
     bidding: Literal["mixed", "server"] | None = None
 
-    lookahead: Annotated[int, Field(ge=1)] | None = None
-    queue: Annotated[int, Field(ge=0)] | None = None
-    tick_s: Annotated[float, Field(gt=0)] | None = None
-    bid_window_s: Annotated[float, Field(ge=0)] | None = None
+    # bounded: a huge tick overflowed the auctioneer's wait and ended its thread (issue 8)
+    lookahead: Annotated[int, Field(ge=1, le=10000)] | None = None
+    queue: Annotated[int, Field(ge=0, le=10000)] | None = None
+    tick_s: Annotated[float, Field(gt=0, le=3600)] | None = None
+    bid_window_s: Annotated[float, Field(ge=0, le=60)] | None = None
     paused: bool | None = None
 
     @field_validator("dispatcher")

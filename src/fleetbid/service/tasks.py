@@ -236,6 +236,9 @@ def held_tasks(s: Session, robot_id: str) -> Sequence[Task]:
 # ----------------------------------------------------------------------------- create
 
 
+_LATEST = datetime(9999, 1, 1, tzinfo=UTC).timestamp()
+
+
 def _deadline(
     fleet: Fleet, body: TaskCreate, now: float, start: tuple[int, int], end: tuple[int, int]
 ) -> float:
@@ -247,6 +250,8 @@ def _deadline(
         ts = dl.timestamp()
     else:
         ts = fleet.at_step(body.deadline)
+    if ts > _LATEST:  # later ones cannot be shown as ISO times (a 500 before: issue 8)
+        raise Invalid("deadline", f"is after {iso(_LATEST).isoformat()}")  # type: ignore[union-attr]
     if ts < now:
         raise Invalid(
             "deadline",

@@ -85,13 +85,15 @@ def generate(
 
 def _int(value: Any, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(where, f"expected an integer, got {json.dumps(value)}")
+        raise ConfigError(where, f"expected an integer, got {json.dumps(value)[:80]}")
+    if abs(value) >= 2**53:  # the arrays are int64; times and ids this large are no scenario
+        raise ConfigError(where, f"integer out of range, got {value}")
     return value
 
 
 def _cell(value: Any, where: str, width: int, height: int) -> tuple[int, int]:
     if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 2:
-        raise ConfigError(where, f"expected a cell [x, y], got {json.dumps(value)}")
+        raise ConfigError(where, f"expected a cell [x, y], got {json.dumps(value)[:80]}")
     x, y = _int(value[0], f"{where}[0]"), _int(value[1], f"{where}[1]")
     if not (0 <= x < width and 0 <= y < height):
         raise ConfigError(where, f"cell [{x}, {y}] is outside the {width} x {height} grid")
@@ -113,7 +115,7 @@ def instance_from_scenario(data: Any, name: str = "scenario") -> Instance:
         raise ConfigError("scenario", "expected a JSON object with grid, agents and tasks")
     grid = _field(data, "grid", "scenario")
     if not isinstance(grid, Sequence) or isinstance(grid, str) or len(grid) != 2:
-        raise ConfigError("grid", f"expected [W, H], got {json.dumps(grid)}")
+        raise ConfigError("grid", f"expected [W, H], got {json.dumps(grid)[:80]}")
     width, height = _int(grid[0], "grid[0]"), _int(grid[1], "grid[1]")
     if width < 1 or height < 1 or width * height < 2:
         raise ConfigError("grid", f"needs W, H >= 1 and at least 2 cells, got [{width}, {height}]")
@@ -184,15 +186,19 @@ def load_scenario(path: str | Path) -> Instance:
     """Read and validate a scenario JSON file."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(p), f"cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(p), f"not UTF-8 text (byte {exc.start})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ConfigError(
             str(p), f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
         ) from None
+    except RecursionError:
+        raise ConfigError(str(p), "invalid JSON: nested too deeply") from None
     try:
         return instance_from_scenario(data, name=p.name)
     except ConfigError as exc:

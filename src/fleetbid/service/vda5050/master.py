@@ -508,6 +508,9 @@ class MasterController:
         st = v.state
         assert st is not None
         pos = v.last_cell or self._cell_position(st) or (0.0, 0.0)
+        here = self._here(v)
+        if here is not None and not self.fleet.world.on_grid((round(pos[0]), round(pos[1]))):
+            pos = (float(here[0]), float(here[1]))  # off the map: its nearest cell (issue 8)
         robots.register(
             self.fleet,
             v.robot_id,

@@ -37,7 +37,7 @@ def timestamp(at: datetime | None = None) -> str:
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="ignore")
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
 
 
 class Header(_Model):
@@ -246,6 +246,8 @@ def parse(payload: bytes, model: type[M]) -> M:
         data = json.loads(payload)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BadMessage("malformed", f"not JSON ({exc})") from None
+    except RecursionError:
+        raise BadMessage("malformed", "JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise BadMessage("malformed", "not a JSON object")
     _major_ok(data.get("version"))

@@ -28,7 +28,7 @@ def list_tasks(
     status: Annotated[str | None, Query(description="queued, assigned, picked_up, …")] = None,
     robot: Annotated[str | None, Query(description="Tasks this robot holds or held.")] = None,
     limit: Annotated[int, Query(ge=1, le=10000)] = 1000,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=2**53)] = 0,  # a larger one overflowed the DB's int
 ) -> list[TaskPublic]:
     return tasks.list_tasks(fleet, status, robot, limit, offset)
 

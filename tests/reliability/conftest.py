@@ -1,0 +1,157 @@
+"""Fixtures of the bad-input tests (issue 8): a live server on real sockets (SQLite, uvicorn in a
+thread, ZeroMQ on loopback), optionally with VDA 5050 master control on the local Mosquitto.
+
+Like ``tests/service`` and ``tests/vda5050``: a broker that does not answer skips its tests with
+the reason, unless ``FLEETBID_REQUIRE_SERVICES`` is set, when it fails them. Only 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from fleetbid.service.server import Background
+from fleetbid.service.settings import Settings
+
+REQUIRE = bool(os.environ.get("FLEETBID_REQUIRE_SERVICES"))
+MQTT = os.environ.get("FLEETBID_TEST_MQTT", "mqtt://127.0.0.1:1883")
+CELL_S = 0.05
+FAST: dict[str, Any] = {
+    "tick_s": 0.05,
+    "bid_window_s": 0.05,
+    "heartbeat_timeout_s": 5.0,
+    "step_s": CELL_S,
+    "command_port": 0,
+    "task_port": 0,
+    "bidding_port": 0,
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(predicate: Callable[[], Any], timeout: float, what: str, every: float = 0.05) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(every)
+
+
+class Live:
+    """A server in this process on real sockets; ``client`` speaks HTTP to it."""
+
+    def __init__(self, db: str, **overrides: Any) -> None:
+        self.settings = Settings(db=db, port=free_port(), **{**FAST, **overrides})
+        self.background = Background(self.settings)
+        self.fleet = self.background.fleet
+        self.url = self.background.url
+        self.client = httpx.Client(base_url=self.url, timeout=20)
+
+    @property
+    def command(self) -> str:
+        return self.fleet.brokers.endpoints["command"]
+
+    @property
+    def bidding(self) -> str:
+        return self.fleet.brokers.endpoints["bidding"]
+
+    def stop(self) -> None:
+        self.client.close()
+        self.background.stop()
+
+
+@pytest.fixture
+def live(tmp_path: Path) -> Iterator[Live]:
+    server = Live(f"sqlite:///{tmp_path / 'fleet.db'}")
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def live_module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    server = Live(f"sqlite:///{tmp_path_factory.mktemp('api') / 'fleet.db'}")
+    yield server
+    server.stop()
+
+
+def mqtt_available() -> None:
+    """Skip (or, under FLEETBID_REQUIRE_SERVICES, fail) when the MQTT broker does not answer."""
+    from fleetbid.service.vda5050.master import parse_mqtt_url
+
+    host, port, _ = parse_mqtt_url(MQTT)
+    try:
+        socket.create_connection((host, port), timeout=2).close()
+    except OSError as exc:
+        reason = f"MQTT broker {host}:{port} not reachable ({exc})"
+        if REQUIRE:
+            pytest.fail(f"FLEETBID_REQUIRE_SERVICES is set but the {reason}; run ensure-mqtt.sh")
+        pytest.skip(reason)
+
+
+@pytest.fixture
+def live_mqtt(tmp_path: Path) -> Iterator[Live]:
+    mqtt_available()
+    server = Live(
+        f"sqlite:///{tmp_path / 'fleet.db'}",
+        mqtt=MQTT,
+        vda5050_interface=f"fuzz{uuid.uuid4().hex[:8]}",
+    )
+    yield server
+    server.stop()
+
+
+def dispatch_one(server: Live, robot: str) -> None:
+    """A task end to end through a REST robot: created, auctioned to ``robot``, picked up and
+    completed."""
+    r = server.client.post("/api/robots", json={"id": robot, "ability": 0, "position": [0.0, 0.0]})
+    assert r.status_code == 201, r.text
+    r = server.client.post("/api/tasks", json={"start": [1, 1], "end": [2, 3]})
+    assert r.status_code == 201, r.text
+    task = r.json()["id"]
+
+    def assigned() -> bool:
+        got = server.client.get(f"/api/tasks/{task}").json()
+        return bool(got["status"] == "assigned" and got["robot"] == robot)
+
+    wait_until(assigned, 10, f"{task} assigned to {robot}")
+    for event in ("picked_up", "completed"):
+        r = server.client.post(f"/api/tasks/{task}/progress", json={"robot": robot, "event": event})
+        assert r.status_code == 200, r.text
+    assert server.client.get(f"/api/tasks/{task}").json()["status"] == "completed"
+
+
+def reset(server: Live) -> None:
+    """Undo what a fuzzer left: a running auctioneer with sane settings, no open task, no robot."""
+    r = server.client.patch(
+        "/api/auctioneer",
+        json={
+            "paused": False,
+            "tick_s": 0.05,
+            "bid_window_s": 0.05,
+            "lookahead": 5,
+            "queue": 0,
+            "dispatcher": "hungarian",
+            "bidding": "mixed",
+        },
+    )
+    assert r.status_code == 200, r.text
+    for task in server.client.get("/api/tasks", params={"limit": 10000}).json():
+        if task["status"] in ("queued", "assigned", "picked_up"):
+            server.client.post(f"/api/tasks/{task['id']}/cancel")
+    for robot in server.client.get("/api/robots").json():
+        server.client.delete(f"/api/robots/{robot['id']}")
