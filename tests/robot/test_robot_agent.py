@@ -127,6 +127,7 @@ def write_policy(folder: Path, **meta: object) -> None:
         "architecture": "mlp",
         "observation": "features",
         "features": list(FEATURES),
+        "decoding": "slot",
         "lookahead": 3,
         "grid": [10, 10],
         "hidden": [8],

@@ -68,7 +68,8 @@ def parse_dispatchers(text: str, policy: Any = None) -> list[str]:
         if n in LEARNED_DISPATCHERS:
             if policy is None:
                 raise ConfigError(
-                    "--dispatcher", f"{n!r} needs --policy DIR (a folder fleetbid train wrote)"
+                    "--dispatcher",
+                    f"{n!r} needs a trained policy: --policy DIR (a fleetbid train folder)",
                 )
             continue
         if n not in DISPATCHERS:

@@ -1,0 +1,1 @@
+"""DQN training of the bidder (JAX): trainer, networks, TensorBoard logs, policy export."""

@@ -1,0 +1,1399 @@
+"""DQN bidder: one Q-network shared by all robots, trained inside ``jit`` (SPEC §6).
+
+Read top to bottom: the config (:class:`DQNConfig`, its presets), the §6 transition, the
+compiled trainer (:func:`make_train`), then the host-side runner (:func:`run_training`) that
+logs, checkpoints and exports.
+
+**The learning problem.** Every auction round, each eligible robot gives each of the K look-ahead
+tasks a bid level ``0 … 10`` (11 discrete actions, one decision per (agent, slot)); the bids go
+through the look-ahead auction of SPEC §3. A robot's decision is the bid that survives the
+look-ahead rule (its highest bid on a task it can serve, earliest slot on ties; a robot that bids
+0 everywhere decides "no bid" on its earliest biddable slot). Its transition is::
+
+    (o, b, R, o', γ^τ, done)     R = Σ_{i<τ} γ^i r_{t+i}
+
+where ``r`` is that robot's reward of SPEC §3, ``τ`` the number of steps until the next round in
+which the robot is eligible *and has a task it can bid on* (a round with an empty look-ahead set
+is not a decision), ``o'`` the robot's ``(K, F)`` observation then with the mask of the slots it
+may bid on, and ``done`` whether the episode terminated first. The target is
+``R + γ^τ · max_{k', b'} Q_target(o'_{k'}, b')`` over the biddable slots ``k'``.
+
+**Compiled.** One program runs a chunk of episodes: ``lax.scan`` over episodes, a
+``lax.while_loop`` over environment steps, and inside each step the ε-greedy bids, the JAX
+simulator of :mod:`fleetbid.sim.env`, the replay memory and the gradient step(s); ``jax.vmap``
+runs independent seeds side by side (``--seeds 0,1,2,3`` trains four runs in one program).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax import lax
+
+from fleetbid.core import policy as core_policy
+from fleetbid.core.auction import NUM_LEVELS
+from fleetbid.learn import networks as nets
+from fleetbid.learn.tensorboard import SummaryWriter
+from fleetbid.sim import env
+from fleetbid.sim.generator import generate
+from fleetbid.sim.metrics import METRICS
+from fleetbid.sim.reference import TEAM_REWARD
+from fleetbid.sim.types import ConfigError, EnvConfig
+
+Array = jax.Array
+CHECKPOINT = "checkpoint.npz"
+CONFIG = "config.json"
+SUMMARY = "summary.json"
+
+# --------------------------------------------------------------------------- configuration
+
+
+def _opt(default: Any, help: str) -> Any:
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """Everything that fixes a training run. Defaults are ``--preset report`` on 4A20T_K5_N0."""
+
+    preset: str = _opt("report", "Preset the values start from: report (SPEC §6) or fleetbid.")
+    # the environment (SPEC §2)
+    agents: int = _opt(4, "Number of robots A.")
+    tasks: int = _opt(20, "Tasks per episode M.")
+    lookahead: int = _opt(5, "Look-ahead K.")
+    queue: int = _opt(0, "Individual queue length N.")
+    width: int = _opt(10, "Grid width W.")
+    height: int = _opt(10, "Grid height H.")
+    load: float = _opt(0.8, "Offered load (arrivals λ = load·A/s̄).")
+    # the run
+    episodes: int = _opt(1000, "Training episodes (report: 1000 for 20-task runs, 50 for 1000).")
+    seeds: tuple[int, ...] = _opt((0,), "Independent seeds, trained side by side (vmap).")
+    same_task_set: bool = _opt(
+        True, "Same task set every episode, fresh initial positions (report §3.2.1)."
+    )
+    num_envs: int = _opt(1, "Episodes run side by side per seed; one update step serves all.")
+    # the network
+    network: str = _opt("mlp", "mlp (on the §6 features) or cnn (report's CNN on the grid).")
+    hidden: tuple[int, ...] = _opt((64, 64), "MLP hidden widths.")
+    channels: tuple[int, int] = _opt((16, 32), "CNN channels of the two Conv2D layers.")
+    dropout: float = _opt(0.2, "CNN dropout rate after each pooling (training only).")
+    observation: str = _opt("features", "features (SPEC §6) or features+context.")
+    decoding: str = _opt(
+        "slot", "slot: argmax level per (agent, slot), as the report; joint: best (slot, level)."
+    )
+    # learning
+    gamma: float = _opt(0.99, "Discount per step γ.")
+    learning_rate: float = _opt(1e-3, "Adam learning rate.")
+    adam_b1: float = _opt(0.9, "Adam β1.")
+    adam_b2: float = _opt(0.999, "Adam β2.")
+    adam_eps: float = _opt(1e-7, "Adam ε.")
+    max_grad_norm: float = _opt(0.0, "Clip gradients to this global norm (0 = off).")
+    buffer_size: int = _opt(1000, "Replay memory: the last this many transitions.")
+    batch_size: int = _opt(64, "Minibatch size of a gradient step.")
+    learning_starts: int = _opt(1000, "Transitions in memory before the first gradient step.")
+    updates_per_step: int = _opt(1, "Gradient steps per environment step.")
+    target_update_episodes: int = _opt(5, "Copy the target network every this many episodes.")
+    target_update_steps: int = _opt(0, "…or every this many gradient steps (0 = off).")
+    eps_start: float = _opt(1.0, "ε of the first episode.")
+    eps_end: float = _opt(0.01, "Final ε.")
+    eps_decay_fraction: float = _opt(
+        0.8, "ε decays exponentially, once per episode, to eps_end at this fraction of episodes."
+    )
+    double_dqn: bool = _opt(False, "Double DQN target (online argmax, target value).")
+    loss: str = _opt("mse", "mse (report) or huber.")
+    reward_scale: float = _opt(1.0, "Rewards are multiplied by this before learning.")
+    reward_mode: str = _opt(
+        "agent",
+        "agent: each agent's own SPEC §3 reward (report); team: the team's mean step reward; "
+        "own: the agent's reward without the +50 for other agents' completions.",
+    )
+    wait_penalty: float = _opt(
+        0.0, "Learning-only cost per step an agent leaves biddable tasks without a bid."
+    )
+    regret_penalty: float = _opt(
+        0.0,
+        "Learning-only cost per cell a winner is farther from the task than the best-placed "
+        "agent (an eligible one, or a busy one plus busy_offset).",
+    )
+    busy_offset: float = _opt(4.0, "Steps a busy agent is assumed to need before it is free.")
+    bid_cost: float = _opt(
+        0.0, "Learning-only price per bid level a winner pays (a first-price auction)."
+    )
+    # bookkeeping
+    chunk: int = _opt(10, "Episodes per compiled call (progress, logs, checkpoints between).")
+    checkpoint_every: int = _opt(1, "Write the checkpoint every this many chunks.")
+    val_episodes: int = _opt(32, "Greedy validation episodes per seed at the end (0 = off).")
+    val_seed: int = _opt(10_000, "Seed of the validation episodes (not an evaluation seed).")
+
+    def __post_init__(self) -> None:
+        checks: list[tuple[str, bool, str]] = [
+            (
+                "preset",
+                self.preset in PRESETS,
+                f"unknown preset {self.preset!r} (known: report, fleetbid)",
+            ),
+            ("agents", 1 <= self.agents <= 100, f"A must lie in 1..100, got {self.agents}"),
+            ("tasks", 1 <= self.tasks <= 5000, f"M must lie in 1..5000, got {self.tasks}"),
+            ("lookahead", 1 <= self.lookahead <= 50, f"K must lie in 1..50, got {self.lookahead}"),
+            ("queue", 0 <= self.queue <= 10, f"N must lie in 0..10, got {self.queue}"),
+            ("episodes", self.episodes >= 1, f"must be >= 1, got {self.episodes}"),
+            ("seeds", len(self.seeds) >= 1, "give at least one seed"),
+            ("seeds", len(set(self.seeds)) == len(self.seeds), "a seed is listed twice"),
+            ("num_envs", self.num_envs >= 1, f"must be >= 1, got {self.num_envs}"),
+            (
+                "network",
+                self.network in core_policy.ARCHITECTURES,
+                f"unknown network {self.network!r} (known: mlp, cnn)",
+            ),
+            (
+                "observation",
+                self.observation in core_policy.OBSERVATIONS,
+                f"unknown observation {self.observation!r}",
+            ),
+            ("hidden", len(self.hidden) >= 1 and min(self.hidden) >= 1, "needs widths >= 1"),
+            ("channels", len(self.channels) == 2 and min(self.channels) >= 1, "needs two >= 1"),
+            ("gamma", 0.0 <= self.gamma <= 1.0, f"must lie in [0, 1], got {self.gamma}"),
+            ("learning_rate", self.learning_rate > 0, "must be > 0"),
+            ("buffer_size", self.buffer_size >= self.batch_size, "must be >= batch_size"),
+            ("batch_size", self.batch_size >= 1, "must be >= 1"),
+            ("learning_starts", self.learning_starts >= 1, "must be >= 1"),
+            ("updates_per_step", self.updates_per_step >= 1, "must be >= 1"),
+            ("eps_start", 0.0 <= self.eps_start <= 1.0, "must lie in [0, 1]"),
+            ("eps_end", 0.0 <= self.eps_end <= self.eps_start, "must lie in [0, eps_start]"),
+            ("eps_decay_fraction", 0.0 < self.eps_decay_fraction <= 1.0, "must lie in (0, 1]"),
+            ("loss", self.loss in ("mse", "huber"), f"unknown loss {self.loss!r} (mse, huber)"),
+            (
+                "decoding",
+                self.decoding in core_policy.DECODINGS,
+                f"unknown decoding {self.decoding!r} (known: slot, joint)",
+            ),
+            ("chunk", self.chunk >= 1, "must be >= 1"),
+            ("checkpoint_every", self.checkpoint_every >= 1, "must be >= 1"),
+            ("val_episodes", self.val_episodes >= 0, "must be >= 0"),
+        ]
+        for name, ok, reason in checks:
+            if not ok:
+                raise ConfigError(name, reason)
+        if self.network == "cnn" and (self.width < 4 or self.height < 4):
+            raise ConfigError("network", "the CNN needs a grid of at least 4 x 4")
+        self.env_config()  # grid and load checks
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(
+            width=self.width,
+            height=self.height,
+            num_agents=self.agents,
+            num_tasks=self.tasks,
+            lookahead=self.lookahead,
+            queue=self.queue,
+            load=self.load,
+        )
+
+    def net_spec(self) -> nets.NetSpec:
+        return nets.NetSpec(
+            architecture=self.network,
+            observation=self.observation,
+            lookahead=self.lookahead,
+            grid=(self.width, self.height),
+            hidden=tuple(self.hidden),
+            channels=(int(self.channels[0]), int(self.channels[1])),
+            dropout=self.dropout,
+            decoding=self.decoding,
+        )
+
+    @property
+    def run_name(self) -> str:
+        return self.env_config().run_name
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> DQNConfig:
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ConfigError("config.json", f"unknown fields {', '.join(unknown)}")
+        values: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in data.items()
+        }
+        return cls(**values)
+
+
+#: What each preset sets on top of the field defaults (which are the report's values).
+PRESETS: dict[str, dict[str, Any]] = {
+    "report": {},
+    "fleetbid": {
+        "observation": "features+context",
+        "decoding": "joint",
+        "reward_mode": "own",
+        "gamma": 0.95,
+        "wait_penalty": 2.0,
+        "regret_penalty": 3.0,
+        "same_task_set": False,
+        "num_envs": 16,
+        "hidden": (128, 128),
+        "buffer_size": 50_000,
+        "batch_size": 256,
+        "learning_starts": 2_000,
+        "target_update_episodes": 0,
+        "target_update_steps": 500,
+        "double_dqn": True,
+        "loss": "huber",
+        "reward_scale": 0.01,
+        "max_grad_norm": 10.0,
+        "learning_rate": 3e-4,
+        "eps_start": 1.0,
+        "eps_end": 0.02,
+        "eps_decay_fraction": 0.5,
+        "episodes": 300,
+        "chunk": 10,
+        "checkpoint_every": 5,
+    },
+}
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``["gamma=0.99", "hidden=128,128", "double_dqn=false"]`` → typed config values."""
+    fields = {f.name: f for f in dataclasses.fields(DQNConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(
+                "--set", f"expected FIELD=VALUE with a field of: {known}; got {item!r}"
+            )
+        default = getattr(DQNConfig(), name)
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                value: Any = text.lower() in ("true", "1")
+            elif isinstance(default, int):
+                value = int(text)
+            elif isinstance(default, float):
+                value = float(text)
+            elif isinstance(default, tuple):
+                value = tuple(int(v) for v in text.split(",") if v.strip())
+            else:
+                value = text
+        except ValueError:
+            raise ConfigError(
+                "--set", f"{name}: cannot read {text!r} as {type(default).__name__}"
+            ) from None
+        out[name] = value
+    return out
+
+
+def default_episodes(preset: str, tasks: int) -> int:
+    """Report: 1000 episodes for 20-task runs, 50 for 1000-task runs (SPEC §6)."""
+    if preset == "report":
+        return 50 if tasks >= 1000 else 1000
+    return int(PRESETS[preset].get("episodes", 1000))
+
+
+def make_config(preset: str = "report", **overrides: Any) -> DQNConfig:
+    """The preset's values with ``overrides`` (``None`` values are ignored)."""
+    if preset not in PRESETS:
+        raise ConfigError("--preset", f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    values: dict[str, Any] = {"preset": preset, **PRESETS[preset]}
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    if overrides.get("episodes") is None:
+        values["episodes"] = default_episodes(preset, int(values.get("tasks", 20)))
+    return DQNConfig(**values)
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"0,1,2"`` → ``(0, 1, 2)``; ``ConfigError`` names ``--seeds`` otherwise."""
+    try:
+        seeds = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ConfigError("--seeds", f"expected a comma list of integers, got {text!r}") from None
+    if not seeds:
+        raise ConfigError("--seeds", "give at least one seed")
+    if any(s < 0 for s in seeds):
+        raise ConfigError("--seeds", f"seeds must be >= 0, got {text!r}")
+    return seeds
+
+
+def load_config(folder: Path, episodes: int | None = None) -> DQNConfig:
+    """The configuration of the run in ``folder`` (for ``--resume``), with a new total."""
+    path = folder / CONFIG
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError("--resume", f"{path} is missing (not a fleetbid train folder)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError("--resume", f"{path} cannot be read ({exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError("--resume", f"{path} is not a configuration object")
+    if episodes is not None:
+        data["episodes"] = episodes
+    try:
+        return DQNConfig.from_json(data)
+    except TypeError as exc:
+        raise ConfigError("--resume", f"{path}: {exc}") from None
+
+
+def select_device(name: str) -> str:
+    """Make ``cpu``, ``gpu`` or ``auto`` (a GPU when JAX finds one) JAX's default device."""
+    if name not in ("cpu", "gpu", "auto"):
+        raise ConfigError("--device", f"unknown device {name!r} (known: cpu, gpu, auto)")
+    if name == "cpu":
+        jax.config.update("jax_platforms", "cpu")  # before JAX starts: no GPU memory taken
+        jax.config.update("jax_default_device", jax.devices("cpu")[0])  # after: still CPU
+        return "cpu"
+    try:
+        gpus = jax.devices("gpu")
+    except RuntimeError:
+        gpus = []
+    if not gpus:
+        if name == "gpu":
+            raise ConfigError("--device", "JAX finds no GPU here (install jax[cuda]); use cpu")
+        return "cpu (no GPU found)"
+    jax.config.update("jax_default_device", gpus[0])
+    return f"gpu ({gpus[0].device_kind})"
+
+
+def epsilon(config: DQNConfig, episode: Array | int) -> Array:
+    """ε of ``episode``: exponential decay from eps_start to eps_end, then constant."""
+    span = max(config.eps_decay_fraction * config.episodes, 1.0)
+    frac = jnp.minimum(jnp.asarray(episode, jnp.float32) / span, 1.0)
+    if config.eps_end <= 0.0:
+        return jnp.float32(config.eps_start) * (1.0 - frac)
+    return jnp.float32(config.eps_start) * (config.eps_end / config.eps_start) ** frac
+
+
+# --------------------------------------------------------------------------- state
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Transition:
+    """A batch of §6 transitions ``(o, b, R, o', γ^τ, done)``, ``n`` rows."""
+
+    obs: Array  # (n, F) float32, the decision's observation
+    action: Array  # (n,) int32, the bid level b
+    reward: Array  # (n,) float32, R: discounted reward until the next decision
+    next_obs: Array  # (n, K, F) float32, the observation at the next decision
+    next_ok: Array  # (n, K) bool, the slots the agent may bid on then
+    discount: Array  # (n,) float32, γ^τ
+    done: Array  # (n,) bool, the episode terminated before a next decision
+
+    def pack(self) -> Array:
+        """``(n, F + 4 + K + K·F)`` float32 rows (bid levels and flags are exact in float32)."""
+        n = self.action.shape[0]
+        f32 = jnp.float32
+        return jnp.concatenate(
+            [
+                self.obs.astype(f32),
+                self.action.astype(f32)[:, None],
+                self.reward.astype(f32)[:, None],
+                self.discount.astype(f32)[:, None],
+                self.done.astype(f32)[:, None],
+                self.next_ok.astype(f32),
+                self.next_obs.astype(f32).reshape(n, -1),
+            ],
+            axis=1,
+        )
+
+    @staticmethod
+    def unpack(rows: Array, lookahead: int, num_features: int) -> Transition:
+        f, k = num_features, lookahead
+        return Transition(
+            obs=rows[:, :f],
+            action=rows[:, f].astype(jnp.int32),
+            reward=rows[:, f + 1],
+            discount=rows[:, f + 2],
+            done=rows[:, f + 3] > 0.5,
+            next_ok=rows[:, f + 4 : f + 4 + k] > 0.5,
+            next_obs=rows[:, f + 4 + k :].reshape(rows.shape[0], k, f),
+        )
+
+
+def row_width(lookahead: int, num_features: int) -> int:
+    return num_features + 4 + lookahead + lookahead * num_features
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Replay:
+    """Circular replay memory: the last ``S`` = buffer_size packed :class:`Transition` rows."""
+
+    rows: Array  # (S, W) float32
+    ptr: Array  # () int32, next row to write
+    size: Array  # () int32, rows held
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Pending:
+    """Each agent's open transition: decided, reward still accumulating (``E`` envs, ``A``)."""
+
+    obs: Array  # (E, A, F)
+    action: Array  # (E, A) int32
+    ret: Array  # (E, A) float32, Σ γ^i r so far
+    disc: Array  # (E, A) float32, γ^(steps so far)
+    active: Array  # (E, A) bool
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class TrainState:
+    params: dict[str, Array]
+    target: dict[str, Array]
+    opt_state: Any
+    replay: Replay
+    key: Array  # (2,) uint32
+    episode: Array  # () int32, episodes done
+    updates: Array  # () int32, gradient steps done
+
+
+class Carry(NamedTuple):
+    """The loop state of one seed's episode (``E`` envs)."""
+
+    ts: TrainState
+    env: env.EnvState  # (E, …)
+    obs: Array  # (E, A, K, F) the coming round's observations
+    ok: Array  # (E, A, K) and bid masks
+    pending: Pending
+    eps: Array  # () this episode's ε
+    loss_sum: Array
+    q_sum: Array
+    updates: Array
+    transitions: Array
+    env_steps: Array
+
+
+class Learner(NamedTuple):
+    """The part of the state a gradient step changes."""
+
+    params: dict[str, Array]
+    target: dict[str, Array]
+    opt_state: Any
+    updates: Array
+
+
+class EpisodeOut(NamedTuple):
+    final: env.EnvState  # (E, …) the finished episodes
+    epsilon: Array  # ()
+    loss: Array  # () mean TD loss over the episode's gradient steps (NaN if none)
+    q_mean: Array  # () mean Q(o, b) of the sampled transitions
+    updates: Array  # () gradient steps
+    transitions: Array  # () transitions stored
+    env_steps: Array  # () environment steps (summed over the E envs)
+
+
+# --------------------------------------------------------------------------- observation, §6
+
+
+def observe(v: env.View, observation: str) -> tuple[Array, Array]:
+    """``(A, K, F)`` observation of ``observation``'s layout and the ``(A, K)`` bid mask."""
+    obs = env.observe_view(v)
+    ok = v.agent_eligible[:, None] & v.capable()
+    if observation == "features":
+        return obs, ok
+    f32 = jnp.float32
+    inv_a = f32(1.0) / jnp.maximum(v.agent_mask.sum(), 1).astype(f32)
+    inv_k = f32(1.0) / jnp.maximum(v.num_slots, 1).astype(f32)
+    ctx = core_policy.context_features(
+        jnp, obs, v.agent_mask, v.agent_eligible, v.capable(), v.slot_valid, inv_a, inv_k
+    )
+    return jnp.concatenate([obs, ctx], axis=-1), ok
+
+
+def surviving_decision(bids: Array, ok: Array) -> tuple[Array, Array]:
+    """``(…, A, K)`` bids and bid mask → each agent's surviving slot and whether it decides.
+
+    The slot is the agent's highest bid among the slots it may bid on, earliest on ties (the
+    look-ahead rule of SPEC §3); an agent with no such slot makes no decision.
+    """
+    k = bids.shape[-1]
+    order = bids * k + (k - 1 - jnp.arange(k, dtype=bids.dtype))
+    slot = jnp.argmax(jnp.where(ok, order, -1), axis=-1)
+    return slot, ok.any(axis=-1)
+
+
+def push(rb: Replay, valid: Array, rows: Array) -> Replay:
+    """Append the ``rows`` ``(…, n, W)`` where ``valid`` ``(…, n)`` to the circular memory.
+
+    Leading axes are independent memories (one per seed): they are flattened into one index
+    space so that the write is a single plain scatter (XLA's CPU backend turns a batched
+    scatter into a loop over the whole memory).
+    """
+    lead, size = rb.ptr.shape, rb.rows.shape[-2]
+    nb = math.prod(lead)
+    valid = valid.reshape(nb, -1)
+    rank = jnp.cumsum(valid, axis=1) - 1
+    local = (rb.ptr.reshape(nb, 1) + rank) % size
+    glob = jnp.where(valid, jnp.arange(nb)[:, None] * size + local, nb * size)  # beyond: dropped
+    flat = rb.rows.reshape(nb * size, -1)
+    flat = flat.at[glob.reshape(-1)].set(rows.reshape(glob.size, -1), mode="drop")
+    count = valid.sum(axis=1, dtype=jnp.int32).reshape(lead)
+    return Replay(
+        rows=flat.reshape(rb.rows.shape),
+        ptr=((rb.ptr + count) % size).astype(jnp.int32),
+        size=jnp.minimum(rb.size + count, size).astype(jnp.int32),
+    )
+
+
+def sample(rb: Replay, key: Array, batch_size: int) -> Array:
+    """``(…, B, W)`` rows drawn uniformly from each memory (one key per leading index)."""
+    lead, size = rb.ptr.shape, rb.rows.shape[-2]
+    nb = math.prod(lead)
+    keys = key.reshape(nb, -1)
+    held = jnp.maximum(rb.size.reshape(nb), 1)
+    idx = jax.vmap(lambda k, n: jax.random.randint(k, (batch_size,), 0, n))(keys, held)
+    glob = jnp.arange(nb)[:, None] * size + idx
+    rows = rb.rows.reshape(nb * size, -1)[glob.reshape(-1)]
+    return rows.reshape((*lead, batch_size, rows.shape[-1]))
+
+
+def record_step(
+    pending: Pending,
+    obs: Array,
+    ok: Array,
+    bids: Array,
+    reward: Array,
+    obs2: Array,
+    ok2: Array,
+    ended: Array,
+    terminated: Array,
+    live: Array,
+    gamma: float,
+) -> tuple[Pending, Transition, Array]:
+    """The §6 bookkeeping of one environment step of ``E`` envs with ``A`` agents.
+
+    ``obs``/``ok`` are the round's observations and bid masks ``(E, A, K, ·)``, ``bids`` the
+    levels given, ``reward`` ``(E, A)`` the step's rewards, ``obs2``/``ok2`` the observations
+    after the step, ``ended`` ``(E,)`` whether the episode ended in this step, ``terminated``
+    ``(E,)`` whether it ended complete, ``live`` ``(E,)`` whether it was running.
+
+    Returns the open transitions after the step and the ``2·E·A`` candidate transitions with
+    the mask of those that closed: first the ones closed by a new decision in this round, then
+    the ones the episode's end closed.
+    """
+    num_envs, num_agents = obs.shape[:2]
+    ok = ok & live[:, None, None]
+    slot, decide = surviving_decision(bids, ok)  # (E, A)
+    o_dec = jnp.take_along_axis(obs, slot[..., None, None], axis=2)[:, :, 0, :]  # (E, A, F)
+    b_dec = jnp.take_along_axis(bids, slot[..., None], axis=2)[..., 0]
+
+    def flat(x: Array) -> Array:
+        return x.reshape((num_envs * num_agents, *x.shape[2:]))
+
+    # an open transition closes at the agent's next decision, with that round's observation
+    close = pending.active & decide
+    closed = Transition(
+        obs=flat(pending.obs),
+        action=flat(pending.action),
+        reward=flat(pending.ret),
+        next_obs=flat(obs),
+        next_ok=flat(ok),
+        discount=flat(pending.disc),
+        done=jnp.zeros(num_envs * num_agents, dtype=bool),
+    )
+    pending = Pending(
+        obs=jnp.where(decide[..., None], o_dec, pending.obs),
+        action=jnp.where(decide, b_dec, pending.action),
+        ret=jnp.where(decide, 0.0, pending.ret),
+        disc=jnp.where(decide, 1.0, pending.disc),
+        active=pending.active | decide,
+    )
+    # the step's reward accrues to every open transition
+    acc = pending.active & live[:, None]
+    pending = dataclasses.replace(
+        pending,
+        ret=jnp.where(acc, pending.ret + pending.disc * reward, pending.ret),
+        disc=jnp.where(acc, pending.disc * gamma, pending.disc),
+    )
+    # at the end of the episode every open transition closes
+    flush = pending.active & ended[:, None]
+    ended_tr = Transition(
+        obs=flat(pending.obs),
+        action=flat(pending.action),
+        reward=flat(pending.ret),
+        next_obs=flat(obs2),
+        next_ok=flat(ok2 & ~terminated[:, None, None]),
+        discount=flat(pending.disc),
+        done=flat(jnp.broadcast_to(terminated[:, None], flush.shape)),
+    )
+    pending = dataclasses.replace(pending, active=pending.active & ~flush)
+    both = jax.tree_util.tree_map(lambda x, y: jnp.concatenate([x, y]), closed, ended_tr)
+    return pending, both, jnp.concatenate([flat(close), flat(flush)])
+
+
+def learning_reward(
+    config: DQNConfig,
+    s: env.EnvState,
+    s2: env.EnvState,
+    reward: Array,
+    bids: Array,
+    ok: Array,
+) -> Array:
+    """``(E, A)`` rewards the learner sees for the step ``s → s2`` (see ``reward_mode``)."""
+    real = s.inst.agent_mask
+    if config.reward_mode == "team":
+        team = (reward * real).sum(axis=1, keepdims=True) / real.sum(axis=1, keepdims=True)
+        reward = jnp.where(real, team, 0.0)
+    elif config.reward_mode == "own":
+        finished = (s2.completed - s.completed).astype(jnp.float32)  # (E,)
+        reward = jnp.where(real, reward - TEAM_REWARD * finished[:, None], 0.0)
+    if config.wait_penalty:
+        waited = ok.any(axis=-1) & (jnp.where(ok, bids, 0).max(axis=-1) == 0) & ~s.done[:, None]
+        reward = reward - config.wait_penalty * waited
+    if config.regret_penalty or config.bid_cost:
+        regret, price = jax.vmap(lambda st, b, o: allocation_costs(st, b, o, config.busy_offset))(
+            s, bids, ok
+        )
+        reward = reward - config.regret_penalty * regret - config.bid_cost * price
+    return reward * config.reward_scale
+
+
+def allocation_costs(
+    s: env.EnvState, bids: Array, ok: Array, busy_offset: float
+) -> tuple[Array, Array]:
+    """``(A,)`` regret and price of each agent's award in the round (0 for non-winners).
+
+    The regret is the cells by which the winner is farther from the task's start than the
+    best-placed agent: an eligible one, or a busy one (from its effective position) plus
+    ``busy_offset`` steps; the price is the winning level. One episode; ``ok`` is the round's
+    ``(A, K)`` bid mask.
+    """
+    v = env.view(s)
+    dist = v.distance_to_start().astype(jnp.float32)  # (A, K)
+    levels = jnp.where(ok, bids, 0)
+    winners = env.lookahead_auction_jax(levels)  # (K,)
+    wins = winners[None, :] == jnp.arange(dist.shape[0])[:, None]
+    big = jnp.float32(1e6)
+    busy = (v.agent_mask & ~v.agent_eligible)[:, None] & v.capable()
+    best = jnp.minimum(
+        jnp.where(ok, dist, big).min(axis=0), jnp.where(busy, dist + busy_offset, big).min(axis=0)
+    )
+    regret = jnp.maximum(dist - best[None, :], 0.0)
+    price = levels.astype(jnp.float32)
+    return jnp.where(wins, regret, 0.0).sum(axis=1), jnp.where(wins, price, 0.0).sum(axis=1)
+
+
+# --------------------------------------------------------------------------- the trainer
+
+
+class Trainer(NamedTuple):
+    """The pieces: ``init(key)`` for one seed and ``make_run(seeds)`` (see there)."""
+
+    init: Callable[[Array], TrainState]
+    make_run: Callable[[int | None], Callable[..., tuple[TrainState, EpisodeOut]]]
+    spec: nets.NetSpec
+    params: env.EnvParams
+
+
+def make_optimizer(config: DQNConfig) -> optax.GradientTransformation:
+    adam = optax.adam(config.learning_rate, config.adam_b1, config.adam_b2, config.adam_eps)
+    if config.max_grad_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+    return adam
+
+
+def env_shape(config: DQNConfig) -> env.EnvShape:
+    return env.EnvShape(config.agents, config.tasks, config.lookahead, config.queue)
+
+
+def make_trainer(config: DQNConfig) -> Trainer:
+    """Build ``init`` and ``run`` for one seed; ``jax.jit(jax.vmap(run))`` runs many seeds."""
+    spec = config.net_spec()
+    shape = env_shape(config)
+    cfg = config.env_config()
+    params_env = env.make_params(shape, cfg.lookahead, cfg.queue, cfg.horizon)
+    n_envs, n_agents, k, n_feat = (
+        config.num_envs,
+        shape.num_agents,
+        shape.lookahead,
+        spec.num_features,
+    )
+    opt = make_optimizer(config)
+    gamma = float(config.gamma)
+
+    def init(key: Array) -> TrainState:
+        key, sub = jax.random.split(key)
+        params = nets.init_params(spec, sub)
+        s = config.buffer_size
+        replay = Replay(
+            rows=jnp.zeros((s, row_width(k, n_feat)), jnp.float32),
+            ptr=jnp.zeros((), jnp.int32),
+            size=jnp.zeros((), jnp.int32),
+        )
+        return TrainState(
+            params=params,
+            target=jax.tree_util.tree_map(jnp.copy, params),
+            opt_state=opt.init(params),
+            replay=replay,
+            key=key,
+            episode=jnp.zeros((), jnp.int32),
+            updates=jnp.zeros((), jnp.int32),
+        )
+
+    def td_loss(
+        params: nets.Params, target: nets.Params, batch: Transition, key: Array
+    ) -> tuple[Array, Array]:
+        q = nets.q_values(spec, params, batch.obs, key)
+        q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=1)[:, 0]
+        q_next = nets.q_values(spec, target, batch.next_obs).reshape(batch.action.shape[0], -1)
+        mask = core_policy.decision_mask(jnp, batch.next_ok).reshape(q_next.shape)  # slot-major
+        if config.double_dqn:
+            online = nets.q_values(spec, params, batch.next_obs).reshape(q_next.shape)
+            best = jnp.argmax(jnp.where(mask, online, -jnp.inf), axis=-1)
+            value = jnp.take_along_axis(q_next, best[:, None], axis=1)[:, 0]
+        else:
+            value = jnp.where(mask, q_next, -jnp.inf).max(axis=-1)
+        bootstrap = mask.any(axis=-1) & ~batch.done
+        value = jnp.where(bootstrap, value, 0.0)
+        y = lax.stop_gradient(batch.reward + batch.discount * value)
+        td = q_taken - y
+        if config.loss == "huber":
+            loss = optax.huber_loss(td, delta=1.0).mean()
+        else:
+            loss = jnp.mean(td**2)
+        return loss, q_taken.mean()
+
+    def update(learner: Learner, rows: Array, key: Array) -> tuple[Learner, Array, Array]:
+        """One gradient step on the sampled ``(B, W)`` rows."""
+        batch = Transition.unpack(rows, k, n_feat)
+        (loss, q_mean), grads = jax.value_and_grad(td_loss, has_aux=True)(
+            learner.params, learner.target, batch, key
+        )
+        updates, opt_state = opt.update(grads, learner.opt_state, learner.params)
+        params = optax.apply_updates(learner.params, updates)
+        n = learner.updates + 1
+        target = learner.target
+        if config.target_update_steps > 0:
+            copy = n % config.target_update_steps == 0
+            target = jax.tree_util.tree_map(lambda t, p: jnp.where(copy, p, t), target, params)
+        return Learner(params, target, opt_state, n), loss, q_mean
+
+    def maybe_update(
+        can: Array, learner: Learner, rows: Array, key: Array
+    ) -> tuple[Learner, Array, Array]:
+        # under vmap the cond becomes a select of both branches: only the learner is carried
+        zero = jnp.zeros((), jnp.float32)
+        return lax.cond(can, lambda lr: update(lr, rows, key), lambda lr: (lr, zero, zero), learner)
+
+    def act(key: Array, params: nets.Params, obs: Array, ok: Array, eps: Array) -> Array:
+        """ε-greedy bids ``(E, A, K)``: per (agent, slot) for ``slot`` decoding (Algorithm 3),
+        per agent (a random level, on a random biddable slot) for ``joint``."""
+        k_explore, k_rand, k_slot = jax.random.split(key, 3)
+        # the fast evaluation; q_exact (what export and validation use) agrees to float32
+        # rounding, and ε-greedy exploration does not need the bit-exact argmax
+        q = nets.q_values(spec, params, obs)
+        greedy = core_policy.decode(jnp, q, ok, config.decoding).astype(jnp.int32)
+        if config.decoding == "slot":
+            rand = jax.random.randint(k_rand, greedy.shape, 0, NUM_LEVELS, dtype=jnp.int32)
+            explore = jax.random.uniform(k_explore, greedy.shape) < eps
+        else:
+            level = jax.random.randint(k_rand, greedy.shape[:-1], 0, NUM_LEVELS, dtype=jnp.int32)
+            pick = jax.random.uniform(k_slot, greedy.shape)
+            slot = jnp.argmax(jnp.where(ok, pick, -1.0), axis=-1)
+            chosen = jnp.arange(greedy.shape[-1]) == slot[..., None]
+            rand = jnp.where(chosen & ok, level[..., None], 0)
+            explore = jax.random.uniform(k_explore, greedy.shape[:-1])[..., None] < eps
+        return jnp.where(explore, rand, greedy)
+
+    observe_all = jax.vmap(lambda s: observe(env.view(s), config.observation))
+    reset_all = jax.vmap(env.reset, in_axes=(0, None))
+    step_all = jax.vmap(env.step)
+
+    def start(ts: TrainState, inst: env.InstanceArrays) -> Carry:
+        """Reset ``E`` episodes; copy the target network every ``target_update_episodes``."""
+        if config.target_update_episodes > 0:
+            copy = ts.episode % config.target_update_episodes == 0
+            target = jax.tree_util.tree_map(
+                lambda t, p: jnp.where(copy, p, t), ts.target, ts.params
+            )
+            ts = dataclasses.replace(ts, target=target)
+        s = reset_all(inst, params_env)
+        obs, ok = observe_all(s)
+        pending = Pending(
+            obs=jnp.zeros((n_envs, n_agents, n_feat), jnp.float32),
+            action=jnp.zeros((n_envs, n_agents), jnp.int32),
+            ret=jnp.zeros((n_envs, n_agents), jnp.float32),
+            disc=jnp.ones((n_envs, n_agents), jnp.float32),
+            active=jnp.zeros((n_envs, n_agents), bool),
+        )
+        zf, zi = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
+        return Carry(ts, s, obs, ok, pending, epsilon(config, ts.episode), zf, zf, zi, zi, zi)
+
+    def env_part(c: Carry) -> tuple[Carry, Array, Array, Array, Array]:
+        """Bids, one environment step and the §6 bookkeeping for one seed's ``E`` episodes."""
+        live = ~c.env.done
+        running = live.any()
+        key, k_act, k_upd = jax.random.split(c.ts.key, 3)
+        bids = act(k_act, c.ts.params, c.obs, c.ok, c.eps)
+        s2, reward = step_all(c.env, bids)
+        reward = learning_reward(config, c.env, s2, reward, bids, c.ok)
+        obs2, ok2 = observe_all(s2)
+        pending, rows, valid = record_step(
+            c.pending,
+            c.obs,
+            c.ok,
+            bids,
+            reward,
+            obs2,
+            ok2,
+            s2.done & live,
+            s2.terminated,
+            live,
+            gamma,
+        )
+        ts = dataclasses.replace(c.ts, key=jnp.where(running, key, c.ts.key))
+        c = c._replace(
+            ts=ts,
+            env=s2,
+            obs=obs2,
+            ok=ok2,
+            pending=pending,
+            transitions=c.transitions + valid.sum(dtype=jnp.int32),
+            env_steps=c.env_steps + live.sum(dtype=jnp.int32),
+        )
+        return c, rows.pack(), valid, running, k_upd
+
+    def body(c: Carry, smap: Callable[[Callable[..., Any]], Callable[..., Any]]) -> Carry:
+        """One step of every seed (``smap`` maps over seeds, or is the identity for one).
+
+        A seed whose episodes have all ended is left exactly as it is (its key included), so
+        each seed's run does not depend on which other seeds share the program.
+        """
+        c, rows, valid, running, k_upd = smap(env_part)(c)
+        rb = push(c.ts.replay, valid, rows)
+        can = running & (rb.size >= config.learning_starts)
+        ts = c.ts
+        learner = Learner(ts.params, ts.target, ts.opt_state, ts.updates)
+        loss = q = jnp.zeros(can.shape, jnp.float32)
+        for _ in range(config.updates_per_step):
+            keys = smap(lambda kk: jax.random.split(kk, 3))(k_upd)
+            k_upd, k_idx, k_drop = keys[..., 0, :], keys[..., 1, :], keys[..., 2, :]
+            batch = sample(rb, k_idx, config.batch_size)
+            learner, l1, q1 = smap(maybe_update)(can, learner, batch, k_drop)
+            loss, q = loss + l1, q + q1
+        ts = TrainState(
+            params=learner.params,
+            target=learner.target,
+            opt_state=learner.opt_state,
+            replay=rb,
+            key=ts.key,
+            episode=ts.episode,
+            updates=learner.updates,
+        )
+        n_upd = jnp.where(can, config.updates_per_step, 0).astype(jnp.int32)
+        return c._replace(
+            ts=ts,
+            loss_sum=c.loss_sum + loss,
+            q_sum=c.q_sum + q,
+            updates=c.updates + n_upd,
+        )
+
+    def finish(c: Carry) -> tuple[TrainState, EpisodeOut]:
+        ts = dataclasses.replace(c.ts, episode=c.ts.episode + 1)
+        denom = jnp.maximum(c.updates, 1).astype(jnp.float32)
+        nan = jnp.float32(jnp.nan)
+        return ts, EpisodeOut(
+            final=c.env,
+            epsilon=c.eps,
+            loss=jnp.where(c.updates > 0, c.loss_sum / denom, nan),
+            q_mean=jnp.where(c.updates > 0, c.q_sum / denom, nan),
+            updates=c.updates,
+            transitions=c.transitions,
+            env_steps=c.env_steps,
+        )
+
+    def make_run(seeds: int | None) -> Callable[..., tuple[TrainState, EpisodeOut]]:
+        """``run(state, instances)`` over a chunk: instances ``(C, E, …)`` for one seed
+        (``seeds=None``) or ``(S, C, E, …)`` with a state for ``S`` seeds.
+
+        The step loop sits outside the seed ``vmap`` (it runs until every seed's episodes
+        have ended), so that the batched loop does not select between old and new replay
+        memories every step; with one seed no ``vmap`` is used at all, as XLA's CPU backend
+        runs batched matrix products (batch size 1 included) about twice slower than plain ones.
+        """
+        if seeds is None or seeds == 1:
+            smap: Callable[[Callable[..., Any]], Callable[..., Any]] = lambda f: f  # noqa: E731
+        else:
+            smap = jax.vmap
+
+        def squeeze(x: Any) -> Any:
+            return jax.tree_util.tree_map(lambda a: a[0], x)
+
+        def expand(x: Any) -> Any:
+            return jax.tree_util.tree_map(lambda a: a[None], x)
+
+        def episode(ts: TrainState, inst: env.InstanceArrays) -> tuple[TrainState, EpisodeOut]:
+            c = smap(start)(ts, inst)
+            c = lax.while_loop(lambda c: ~c.env.done.all(), lambda c: body(c, smap), c)
+            return smap(finish)(c)
+
+        def run(ts: TrainState, insts: env.InstanceArrays) -> tuple[TrainState, EpisodeOut]:
+            if seeds is None:
+                return lax.scan(episode, ts, insts)
+            if seeds == 1:
+                ts, out = lax.scan(episode, squeeze(ts), squeeze(insts))
+                return expand(ts), expand(out)
+            per_episode = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), insts)
+            ts, out = lax.scan(episode, ts, per_episode)  # out: (C, S, …)
+            return ts, jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), out)
+
+        return run
+
+    return Trainer(init=init, make_run=make_run, spec=spec, params=params_env)
+
+
+def make_train(
+    config: DQNConfig,
+) -> Callable[[Array, env.InstanceArrays], tuple[TrainState, EpisodeOut]]:
+    """The whole run of one seed as a pure function ``train(key, instances)``, instances
+    ``(episodes, E, …)``; ``jax.jit(jax.vmap(make_train(config)))(keys, instances)`` trains
+    one run per key. (:func:`run_training` runs chunks of the same episode function, with
+    the seed ``vmap`` inside the step loop, which is faster on CPUs.)
+    """
+    trainer = make_trainer(config)
+    run = trainer.make_run(None)
+
+    def train(key: Array, insts: env.InstanceArrays) -> tuple[TrainState, EpisodeOut]:
+        return run(trainer.init(key), insts)
+
+    return train
+
+
+# --------------------------------------------------------------------------- episodes on the host
+
+
+def episode_instances(config: DQNConfig, seed: int, first: int, count: int) -> env.InstanceArrays:
+    """Episodes ``first … first+count-1`` of ``seed`` as ``(count, E, …)`` arrays.
+
+    Env ``i`` of episode ``e`` plays generator episode ``e·E + i``; with ``same_task_set`` every
+    episode keeps the task set of generator episode 0 and draws fresh initial positions.
+    """
+    cfg = config.env_config()
+    task_episode = 0 if config.same_task_set else None
+    e_n = config.num_envs
+    insts = [
+        generate(cfg, seed, e * e_n + i, task_episode=task_episode)
+        for e in range(first, first + count)
+        for i in range(e_n)
+    ]
+    stacked = env.stack_instances(insts, env_shape(config))  # batch axis trailing
+    return jax.tree_util.tree_map(
+        lambda x: np.moveaxis(np.asarray(x), -1, 0).reshape((count, e_n, *x.shape[:-1])), stacked
+    )
+
+
+def index(tree: Any, i: int) -> Any:
+    """Element ``i`` of the leading axis of every leaf (seeds, episodes, envs lead here)."""
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def seeds_instances(config: DQNConfig, first: int, count: int) -> env.InstanceArrays:
+    per_seed = [episode_instances(config, s, first, count) for s in config.seeds]
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *per_seed)
+
+
+def init_states(config: DQNConfig, trainer: Trainer) -> TrainState:
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in config.seeds])
+    return jax.jit(jax.vmap(trainer.init))(keys)
+
+
+def abstract_states(config: DQNConfig) -> TrainState:
+    """The shapes and dtypes of :func:`init_states` (nothing is computed)."""
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in config.seeds])
+    return jax.eval_shape(jax.vmap(make_trainer(config).init), keys)
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def save_checkpoint(path: Path, ts: TrainState) -> None:
+    """All seeds' training state (atomic: a temporary file, then a rename)."""
+    leaves = jax.tree_util.tree_leaves(jax.device_get(ts))
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        arrays: dict[str, Any] = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, like: TrainState) -> TrainState:
+    """Read a checkpoint into the structure of ``like`` (arrays or :func:`abstract_states`);
+    ``ConfigError`` if it is missing, corrupt or of another configuration."""
+    where = "--resume"
+    if not path.is_file():
+        raise ConfigError(where, f"{path} is missing (no checkpoint to resume from)")
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = [np.asarray(npz[f"leaf_{i:04d}"]) for i in range(len(leaves))]
+            extra = len(npz.files) - len(leaves)
+    except Exception as exc:  # zip, CRC, missing members: a corrupt or foreign file
+        raise ConfigError(
+            where, f"{path} is corrupt or not a fleetbid checkpoint ({exc})"
+        ) from None
+    if extra:
+        raise ConfigError(where, f"{path} does not match this run's configuration")
+    for i, (a, ref) in enumerate(zip(arrays, leaves, strict=True)):
+        if a.shape != ref.shape or a.dtype != ref.dtype:
+            raise ConfigError(
+                where,
+                f"{path}: array {i} is {a.dtype}{list(a.shape)}, expected "
+                f"{ref.dtype}{list(ref.shape)} (checkpoint of another configuration?)",
+            )
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(a) for a in arrays])
+
+
+# --------------------------------------------------------------------------- logs
+
+TASK_COLUMNS = (
+    "episode",
+    "id",
+    "start_x",
+    "start_y",
+    "end_x",
+    "end_y",
+    "create",
+    "deadline",
+    "ability",
+    "assign",
+    "pickup",
+    "complete",
+    "agent",
+    "agent_x",
+    "agent_y",
+)
+METRIC_COLUMNS = (
+    "episode",
+    "wall_time_s",
+    "epsilon",
+    "loss",
+    "q_mean",
+    "updates",
+    "transitions",
+    "env_steps",
+    *METRICS,
+)
+
+
+def _nan_mean(values: Sequence[float]) -> float:
+    arr = np.asarray(values, dtype=np.float64)
+    arr = arr[~np.isnan(arr)]
+    return float(arr.mean()) if arr.size else math.nan
+
+
+def task_rows(final: env.EnvState, episode: int) -> list[list[int]]:
+    """tasks.csv rows of one finished episode (report Tables 9–10)."""
+    s = final
+    rows = []
+    for i in range(int(np.sum(s.inst.task_mask))):
+        rows.append(
+            [
+                episode,
+                int(s.inst.task_id[i]),
+                *(int(v) for v in s.inst.task_start[i]),
+                *(int(v) for v in s.inst.task_end[i]),
+                int(s.inst.task_create[i]),
+                int(s.inst.task_deadline[i]),
+                int(s.inst.task_ability[i]),
+                int(s.task_assign[i]),
+                int(s.task_pickup[i]),
+                int(s.task_complete[i]),
+                int(s.task_agent[i]),
+                *(int(v) for v in s.task_agent_pos[i]),
+            ]
+        )
+    return rows
+
+
+class RunLogs:
+    """Per-seed TensorBoard writer, metrics.csv and tasks.csv of one run folder."""
+
+    def __init__(self, out: Path, seeds: Sequence[int], keep_before: int | None) -> None:
+        self.dirs = [out / f"seed_{s}" for s in seeds]
+        self.writers: list[SummaryWriter] = []
+        self.metrics: list[Any] = []
+        self.tasks: list[Any] = []
+        self._files: list[Any] = []
+        for d in self.dirs:
+            d.mkdir(parents=True, exist_ok=True)
+            if keep_before is None:  # a fresh run: no events of an earlier run in the same folder
+                for old in d.glob("events.out.tfevents.*"):
+                    old.unlink()
+            for name, cols in (("metrics.csv", METRIC_COLUMNS), ("tasks.csv", TASK_COLUMNS)):
+                path = d / name
+                kept: list[list[str]] = []
+                if keep_before is not None and path.is_file():
+                    with path.open(newline="") as f:
+                        rows = list(csv.reader(f))[1:]
+                    kept = [r for r in rows if r and int(r[0]) < keep_before]
+                f = path.open("w", newline="")
+                w = csv.writer(f)
+                w.writerow(cols)
+                w.writerows(kept)
+                self._files.append(f)
+                (self.metrics if name == "metrics.csv" else self.tasks).append(w)
+            self.writers.append(SummaryWriter(d))
+
+    def write(
+        self, seed_index: int, episode: int, row: dict[str, float], tasks: list[list[int]]
+    ) -> None:
+        self.metrics[seed_index].writerow([row.get(c, "") for c in METRIC_COLUMNS])
+        self.tasks[seed_index].writerows(tasks)
+        scalars = {f"charts/{m}": row[m] for m in METRICS}
+        scalars["charts/epsilon"] = row["epsilon"]
+        scalars["charts/wall_time_s"] = row["wall_time_s"]
+        scalars["charts/env_steps"] = row["env_steps"]
+        scalars["charts/transitions"] = row["transitions"]
+        scalars["losses/td_loss"] = row["loss"]
+        scalars["losses/q_values"] = row["q_mean"]
+        self.writers[seed_index].add_scalars(scalars, episode)
+
+    def flush(self) -> None:
+        for f in self._files:
+            f.flush()
+        for w in self.writers:
+            w.flush()
+
+    def close(self) -> None:
+        for f in self._files:
+            f.close()
+        for w in self.writers:
+            w.close()
+
+
+def log_chunk(
+    logs: RunLogs,
+    config: DQNConfig,
+    outs: EpisodeOut,
+    first: int,
+    times: tuple[float, float],
+) -> list[dict[str, float]]:
+    """Write the chunk's episodes (``outs`` on the host, ``(S, C, …)``) to every seed's logs;
+    returns each seed's row of the chunk's last episode. Wall times are spread over the chunk."""
+    count = int(np.asarray(outs.epsilon).shape[1])
+    t_start, t_end = times
+    last = []
+    for si in range(len(config.seeds)):
+        for c in range(count):
+            finals = index(index(outs.final, si), c)
+            per = [env.metrics(index(finals, e)) for e in range(config.num_envs)]
+            row: dict[str, float] = {m: _nan_mean([p[m] for p in per]) for m in METRICS}
+            row.update(
+                episode=first + c,
+                wall_time_s=t_start + (t_end - t_start) * (c + 1) / count,
+                epsilon=float(outs.epsilon[si, c]),
+                loss=float(outs.loss[si, c]),
+                q_mean=float(outs.q_mean[si, c]),
+                updates=int(outs.updates[si, c]),
+                transitions=int(outs.transitions[si, c]),
+                env_steps=int(outs.env_steps[si, c]),
+            )
+            logs.write(si, first + c, row, task_rows(index(finals, 0), first + c))
+        last.append(row)
+    logs.flush()
+    return last
+
+
+# --------------------------------------------------------------------------- the runner
+
+
+@dataclasses.dataclass
+class ChunkReport:
+    """What the progress display gets after each chunk."""
+
+    episode: int  # episodes done
+    total: int
+    reward: float  # mean episode reward of the chunk's last episode, over seeds
+    epsilon: float
+    leadtime: float
+
+
+def greedy_policy(spec: nets.NetSpec, params: nets.Params, observation: str) -> env.Policy:
+    """The ε = 0 bidder as an :data:`fleetbid.sim.env.Policy` (exact network evaluation)."""
+
+    def policy(key: Array, v: env.View) -> Array:
+        obs, ok = observe(v, observation)
+        q = nets.q_exact(spec, params, obs)
+        return core_policy.decode(jnp, q, ok, spec.decoding).astype(jnp.int32)
+
+    return policy
+
+
+def validate(config: DQNConfig, spec: nets.NetSpec, params: Any) -> list[dict[str, float]]:
+    """Greedy §4 means of each seed's network on ``val_episodes`` fresh episodes of val_seed."""
+    cfg = config.env_config()
+    inst, p = env.generate_batch(cfg, config.val_seed, config.val_episodes, shape=env_shape(config))
+    inst, p = env.to_leading(inst), env.to_leading(p)
+
+    def one(params: nets.Params) -> env.EnvState:
+        pol = greedy_policy(spec, params, config.observation)
+        state = jax.vmap(env.reset)(inst, p)
+        keys = jax.random.split(jax.random.PRNGKey(0), config.val_episodes)
+        return jax.vmap(lambda s, k: env.run_episode(pol, s, k))(state, keys)
+
+    finals = jax.device_get(jax.jit(jax.vmap(one))(params))
+    out = []
+    for i in range(len(config.seeds)):
+        seed_finals = index(finals, i)
+        per = [env.metrics(index(seed_finals, e)) for e in range(config.val_episodes)]
+        out.append({m: _nan_mean([e[m] for e in per]) for m in METRICS})
+    return out
+
+
+def describe(config: DQNConfig) -> str:
+    """The configuration, one ``key=value`` per field, as printed at the start of a run."""
+    return " ".join(f"{k}={v}" for k, v in config.to_json().items())
+
+
+def run_training(
+    config: DQNConfig,
+    out: Path,
+    resume: bool = False,
+    on_chunk: Callable[[ChunkReport], None] | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Train (or continue) the run in ``out``; write logs, checkpoint, policy; return a summary.
+
+    A ``KeyboardInterrupt`` writes the checkpoint of the last finished chunk before it is
+    re-raised, so ``resume=True`` continues the run exactly.
+    """
+    from fleetbid.learn.export import export_policy
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / CONFIG).write_text(json.dumps(config.to_json(), indent=1) + "\n")
+    trainer = make_trainer(config)
+    ts = init_states(config, trainer)
+    if resume:
+        ts = load_checkpoint(out / CHECKPOINT, ts)
+    start = int(np.asarray(ts.episode)[0])
+    if start > config.episodes:
+        raise ConfigError("--episodes", f"the run in {out} already has {start} episodes")
+    run = jax.jit(trainer.make_run(len(config.seeds)))
+    logs = RunLogs(out, config.seeds, keep_before=start if resume else None)
+    t0 = time.perf_counter()
+    steps_total = 0
+    log(f"training from episode {start} to {config.episodes}")
+    bounds = [
+        (first, min(config.chunk, config.episodes - first))
+        for first in range(start, config.episodes, config.chunk)
+    ]
+    done_ts = ts
+    try:
+        insts = seeds_instances(config, *bounds[0]) if bounds else None
+        for i, (first, count) in enumerate(bounds):
+            t_start = time.perf_counter() - t0
+            new_ts, outs = run(done_ts, insts)  # dispatched: the host goes on meanwhile
+            insts = seeds_instances(config, *bounds[i + 1]) if i + 1 < len(bounds) else None
+            outs = jax.device_get(outs)
+            last = log_chunk(logs, config, outs, first, (t_start, time.perf_counter() - t0))
+            steps_total += int(np.asarray(outs.env_steps).sum())
+            done_ts = new_ts
+            if (i + 1) % config.checkpoint_every == 0 or i + 1 == len(bounds):
+                save_checkpoint(out / CHECKPOINT, done_ts)
+            if on_chunk is not None:
+                on_chunk(
+                    ChunkReport(
+                        episode=first + count,
+                        total=config.episodes,
+                        reward=_nan_mean([r["reward"] for r in last]),
+                        epsilon=_nan_mean([r["epsilon"] for r in last]),
+                        leadtime=_nan_mean([r["leadtime_mean"] for r in last]),
+                    )
+                )
+    except KeyboardInterrupt:
+        save_checkpoint(out / CHECKPOINT, done_ts)
+        logs.close()
+        log(
+            f"interrupted: checkpoint at episode {int(np.asarray(done_ts.episode)[0])} in "
+            f"{out / CHECKPOINT}; continue with: fleetbid train --resume {out}"
+        )
+        raise
+    logs.close()
+    wall = time.perf_counter() - t0
+    spec = trainer.spec
+    params = jax.device_get(done_ts.params)
+    val = validate(config, spec, done_ts.params) if config.val_episodes > 0 else []
+    best = int(np.argmin([v["leadtime_mean"] for v in val])) if val else 0
+    for si, s in enumerate(config.seeds):
+        export_policy(
+            out / f"seed_{s}",
+            spec,
+            jax.tree_util.tree_map(lambda x, i=si: np.asarray(x[i]), params),
+            config,
+        )
+    export_policy(out, spec, jax.tree_util.tree_map(lambda x: np.asarray(x[best]), params), config)
+    tail = max(1, config.episodes // 10)
+    training = []
+    for d in logs.dirs:
+        with (d / "metrics.csv").open(newline="") as f:
+            rows = list(csv.DictReader(f))[-tail:]
+        training.append({m: _nan_mean([float(r[m]) for r in rows]) for m in METRICS})
+    summary = {
+        "scenario": config.run_name,
+        "preset": config.preset,
+        "network": config.network,
+        "episodes": config.episodes,
+        "seeds": list(config.seeds),
+        "out": str(out),
+        "wall_s": wall,
+        "env_steps": steps_total,
+        "env_steps_per_s": steps_total / wall if wall > 0 else math.nan,
+        "validation": [{"seed": s, **v} for s, v in zip(config.seeds, val, strict=False)],
+        "training_last_10pct": [
+            {"seed": s, **v} for s, v in zip(config.seeds, training, strict=True)
+        ],
+        "policy_seed": config.seeds[best],
+    }
+    (out / SUMMARY).write_text(json.dumps(summary, indent=1, allow_nan=True) + "\n")
+    return summary
+
+
+def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
+    """The ``--json`` object of ``fleetbid train``: SPEC §8 keys plus the run's details.
+
+    ``metrics`` are the greedy validation means of the exported policy (its seed),
+    ``per_episode`` that seed's training episodes are in ``seed_S/metrics.csv``.
+    """
+    best = summary["policy_seed"]
+    val = {v["seed"]: v for v in summary["validation"]}
+    metrics = {m: val[best][m] for m in METRICS} if best in val else {}
+
+    def clean(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [clean(v) for v in x]
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        return x
+
+    return clean(
+        {
+            "scenario": summary["scenario"],
+            "dispatcher": "dqn",
+            "preset": summary["preset"],
+            "episodes": summary["episodes"],
+            "seed": summary["seeds"][0],
+            "seeds": summary["seeds"],
+            "metrics": metrics,
+            **{k: v for k, v in summary.items() if k not in ("scenario", "preset", "episodes")},
+        }
+    )

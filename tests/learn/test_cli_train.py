@@ -1,0 +1,97 @@
+"""``fleetbid train`` and ``fleetbid evaluate --dispatcher dqn --policy`` end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from fleetbid.cli import main
+
+TINY = ["--agents", "3", "--tasks", "8", "--lookahead", "2", "--episodes", "4"]
+
+
+def _last_json(capsys: pytest.CaptureFixture[str]) -> dict:
+    out = capsys.readouterr().out.strip().splitlines()
+    return json.loads(out[-1])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cli") / "run"
+    assert main(["train", *TINY, "--seeds", "0,1", "--out", str(out), "--device", "cpu"]) == 0
+    return out
+
+
+def test_train__json_and_files(trained: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = trained.parent / "again"
+    assert main(["train", *TINY, "--out", str(out), "--json"]) == 0
+    obj = _last_json(capsys)
+    assert obj["scenario"] == "3A8T_K2_N0" and obj["dispatcher"] == "dqn"
+    assert obj["episodes"] == 4 and obj["seed"] == 0 and obj["preset"] == "report"
+    assert set(obj["metrics"]) >= {"leadtime_mean", "late_rate", "norm_distance"}
+    for name in ("config.json", "checkpoint.npz", "policy.json", "policy.npz", "summary.json"):
+        assert (out / name).is_file()
+    assert (trained / "seed_1" / "metrics.csv").is_file()
+
+
+def test_evaluate__dqn_side_by_side_with_classical(
+    trained: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["evaluate", "-d", "dqn,greedy", "--policy", str(trained), "--agents", "3"]
+    argv += ["--tasks", "8", "-K", "2", "--episodes", "3", "--seed", "1000", "--json"]
+    assert main(argv) == 0
+    obj = _last_json(capsys)
+    names = [r["dispatcher"] for r in obj["results"]]
+    assert names == ["dqn", "greedy"]
+    assert obj["results"][0]["metrics"]["completed"] == 8
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--preset", "best"], "--preset: unknown preset 'best'"),
+        (["train", "--device", "tpu"], "--device: unknown device 'tpu'"),
+        (["train", "--lookahead", "0"], "--lookahead"),
+        (["train", "--agents", "0"], "--agents"),
+        (["train", "--queue", "-1"], "--queue"),
+        (["train", "--agents", "101"], "--agents: A must lie in 1..100"),
+        (["train", "--seeds", "a,b"], "--seeds"),
+        (["evaluate", "-d", "dqn"], "needs a trained policy: --policy"),
+    ],
+)
+def test_train__bad_input_exits_2_with_one_line(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_evaluate__policy_of_another_k_or_version_exits_2(
+    trained: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["evaluate", "--policy", str(trained), "-K", "5", "--episodes", "1"]) == 2
+    assert "trained for K=2, not K=5" in capsys.readouterr().err
+    other = tmp_path / "v2"
+    other.mkdir()
+    meta = json.loads((trained / "policy.json").read_text())
+    (other / "policy.json").write_text(json.dumps({**meta, "version": 2}))
+    (other / "policy.npz").write_bytes((trained / "policy.npz").read_bytes())
+    assert main(["evaluate", "--policy", str(other), "-K", "2", "--episodes", "1"]) == 2
+    assert "policy version 2" in capsys.readouterr().err
+
+
+def test_train__resume_refuses_a_corrupt_checkpoint(
+    trained: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text((trained / "config.json").read_text())
+    (run / "checkpoint.npz").write_bytes((trained / "checkpoint.npz").read_bytes()[:100])
+    assert main(["train", "--resume", str(run), "--episodes", "6"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "corrupt" in err[0]
+    assert main(["train", "--resume", str(tmp_path / "none")]) == 2
+    assert "config.json is missing" in capsys.readouterr().err
