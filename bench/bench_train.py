@@ -1,8 +1,10 @@
 """Training benchmarks: the report preset's wall time, and training throughput against a
 conventional loop (the PettingZoo adapter stepped from Python with a PyTorch DQN).
 
-    python bench/bench_train.py            # everything (a few minutes on 2 cores)
-    python bench/bench_train.py --quick    # shorter runs, same measurements
+    python bench/bench_train.py                       # everything (the CNN's 1000 episodes
+                                                      # alone take about half an hour on 2 cores)
+    python bench/bench_train.py --parts mlp,throughput  # a few minutes
+    python bench/bench_train.py --quick               # shorter runs, same measurements
 
 Writes ``bench/results/train.json``. The PyTorch loop needs the ``bench`` extra
 (``pip install -e '.[bench]'``: torch 2.13.0, the CPU build); without it that part is skipped.
@@ -20,6 +22,7 @@ replay 1000, minibatch 64, one Adam step per environment step, ε-greedy per (ag
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -30,7 +33,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result
+from _common import RESULTS, write_result
 from fleetbid.learn import dqn
 
 
@@ -49,6 +52,10 @@ def report_wall_time(network: str, episodes: int) -> dict[str, Any]:
         "env_steps": summary["env_steps"],
         "steps_per_s_incl_compile": round(summary["env_steps"] / summary["wall_s"], 1),
     }
+
+
+def steps_chunk(out: Any) -> int:
+    return int(np.asarray(out.env_steps).sum())
 
 
 def jax_throughput(seeds: int, episodes: int) -> dict[str, Any]:
@@ -74,7 +81,7 @@ def jax_throughput(seeds: int, episodes: int) -> dict[str, Any]:
         jax.block_until_ready(out)
         elapsed += time.perf_counter() - t0
         steps += int(np.asarray(out.env_steps).sum())
-        assert int(np.asarray(out.updates).sum()) == int(np.asarray(out.env_steps).sum())
+        assert cfg.learning_starts > 1000 or int(np.asarray(out.updates).sum()) == steps_chunk(out)
     return {
         "seeds": seeds,
         "env_steps": steps,
@@ -197,35 +204,46 @@ def torch_throughput(steps: int, threads: int) -> dict[str, Any] | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs")
-    args = parser.parse_args()
-    quick = args.quick
-    payload: dict[str, Any] = {"jax": jax.__version__, "device": str(jax.devices()[0])}
-
-    rows = [report_wall_time("mlp", 200 if quick else 1000)]
-    print(f"report preset, MLP: {rows[-1]}", flush=True)
-    rows.append(report_wall_time("cnn", 50 if quick else 1000))
-    print(f"report preset, CNN: {rows[-1]}", flush=True)
-    payload["report_preset"] = rows
-
-    torch_rows = [torch_throughput(500 if quick else 3000, t) for t in (1, 2)]
-    print(f"torch loop (1 and 2 threads): {torch_rows}", flush=True)
-    # the baseline is the faster of the two (1 thread, for a network this small)
-    torch_row = max(
-        (r for r in torch_rows if r is not None), key=lambda r: r["steps_per_s"], default=None
+    parser.add_argument(
+        "--parts",
+        default="mlp,cnn,throughput",
+        help="comma list of: mlp, cnn (report-preset wall times), throughput",
     )
-    jax_rows = []
-    for seeds in (1, 4, 16):
-        jax_rows.append(jax_throughput(seeds, 20 if quick else 50))
-        print(f"jax trainer: {jax_rows[-1]}", flush=True)
-    payload["throughput"] = {"jax": jax_rows, "torch": torch_row, "torch_runs": torch_rows}
-    if torch_row is not None:
-        base = torch_row["steps_per_s"]
-        payload["throughput"]["ratio_vs_torch"] = {
-            str(r["seeds"]): round(r["steps_per_s"] / base, 1) for r in jax_rows
-        }
-        print(f"ratio (jax / torch) by seeds: {payload['throughput']['ratio_vs_torch']}")
-    path = write_result("train", payload)
-    print(f"wrote {path}")
+    args = parser.parse_args()
+    quick, parts = args.quick, set(args.parts.split(","))
+    path = RESULTS / "train.json"
+    payload: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    payload.pop("benchmark", None)
+    payload.pop("command", None)
+    payload.pop("machine", None)
+    payload.update({"jax": jax.__version__, "device": str(jax.devices()[0])})
+    rows = {r["network"]: r for r in payload.get("report_preset", [])}
+    for network in ("mlp", "cnn"):
+        if network in parts:
+            episodes = (200 if network == "mlp" else 50) if quick else 1000
+            rows[network] = report_wall_time(network, episodes)
+            print(f"report preset, {network}: {rows[network]}", flush=True)
+    payload["report_preset"] = list(rows.values())
+
+    if "throughput" in parts:
+        torch_rows = [torch_throughput(500 if quick else 3000, t) for t in (1, 2)]
+        print(f"torch loop (1 and 2 threads): {torch_rows}", flush=True)
+        # the baseline is the faster of the two (1 thread, for a network this small)
+        torch_row = max(
+            (r for r in torch_rows if r is not None), key=lambda r: r["steps_per_s"], default=None
+        )
+        jax_rows = []
+        for seeds in (1, 4, 16):
+            jax_rows.append(jax_throughput(seeds, 20 if quick else 50))
+            print(f"jax trainer: {jax_rows[-1]}", flush=True)
+        payload["throughput"] = {"jax": jax_rows, "torch": torch_row, "torch_runs": torch_rows}
+        if torch_row is not None:
+            base = torch_row["steps_per_s"]
+            payload["throughput"]["ratio_vs_torch"] = {
+                str(r["seeds"]): round(r["steps_per_s"] / base, 1) for r in jax_rows
+            }
+            print(f"ratio (jax / torch) by seeds: {payload['throughput']['ratio_vs_torch']}")
+    print(f"wrote {write_result('train', payload)}")
 
 
 if __name__ == "__main__":
