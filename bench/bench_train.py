@@ -54,12 +54,11 @@ def report_wall_time(network: str, episodes: int) -> dict[str, Any]:
     }
 
 
-def steps_chunk(out: Any) -> int:
-    return int(np.asarray(out.env_steps).sum())
-
-
 def jax_throughput(seeds: int, episodes: int) -> dict[str, Any]:
-    """Steady-state environment steps per second of the compiled trainer (after compiling)."""
+    """Steady-state environment steps per second of the compiled trainer (after compiling).
+
+    ``learning_starts`` is lowered to 64 so that every measured step makes its gradient step.
+    """
     chunk = 10
     cfg = dqn.make_config(
         "report", seeds=tuple(range(seeds)), chunk=chunk, learning_starts=64, val_episodes=0
@@ -73,26 +72,38 @@ def jax_throughput(seeds: int, episodes: int) -> dict[str, Any]:
     compile_s = time.perf_counter() - t0
     ts, out = compiled(ts, insts)  # warm-up chunk (fills the memory past learning_starts)
     jax.block_until_ready(out)
-    steps, elapsed = 0, 0.0
+    steps, updates, elapsed, best = 0, 0, 0.0, 0.0
     for first in range(chunk, chunk + episodes, chunk):
         insts = dqn.seeds_instances(cfg, first, chunk)
         t0 = time.perf_counter()
         ts, out = compiled(ts, insts)
         jax.block_until_ready(out)
-        elapsed += time.perf_counter() - t0
-        steps += int(np.asarray(out.env_steps).sum())
-        assert cfg.learning_starts > 1000 or int(np.asarray(out.updates).sum()) == steps_chunk(out)
+        dt = time.perf_counter() - t0
+        n = int(np.asarray(out.env_steps).sum())
+        steps, updates, elapsed = (
+            steps + n,
+            updates + int(np.asarray(out.updates).sum()),
+            elapsed + dt,
+        )
+        best = max(best, n / dt)
     return {
         "seeds": seeds,
         "env_steps": steps,
+        "updates_per_env_step": round(updates / steps, 3),
         "seconds": round(elapsed, 3),
         "steps_per_s": round(steps / elapsed, 1),
+        "best_chunk_steps_per_s": round(best, 1),
         "compile_s": round(compile_s, 2),
     }
 
 
-def torch_throughput(steps: int, threads: int) -> dict[str, Any] | None:
-    """The conventional loop: PettingZoo from Python, PyTorch DQN, one update per env step."""
+def torch_throughput(steps: int, threads: int, per_decision: bool = False) -> dict[str, Any] | None:
+    """The conventional loop: PettingZoo from Python, PyTorch DQN, one update per env step.
+
+    The bids come from one forward pass over all (agent, slot) pairs of the round, or, with
+    ``per_decision``, from one forward pass per (agent, slot) as report Algorithm 3 (and its
+    Keras ``predict`` per decision) does.
+    """
     try:
         import torch
     except ImportError:
@@ -146,7 +157,17 @@ def torch_throughput(steps: int, threads: int) -> dict[str, Any] | None:
             o = np.stack([obs[a]["observation"] for a in live])  # (A, K, F)
             ok = np.stack([obs[a]["action_mask"][:, 1:].any(axis=1) for a in live])  # (A, K)
             with torch.no_grad():
-                q = net(torch.from_numpy(o)).numpy()
+                if per_decision:
+                    q = np.stack(
+                        [
+                            np.stack(
+                                [net(torch.from_numpy(o[i, j][None]))[0].numpy() for j in range(k)]
+                            )
+                            for i in range(len(live))
+                        ]
+                    )
+                else:
+                    q = net(torch.from_numpy(o)).numpy()
             bids = np.where(
                 rng.random(q.shape[:2]) < eps, rng.integers(0, 11, q.shape[:2]), q.argmax(-1)
             )
@@ -198,6 +219,7 @@ def torch_throughput(steps: int, threads: int) -> dict[str, Any] | None:
         "steps_per_s": round(done_steps / elapsed, 1),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
+        "bids": "one forward pass per (agent, slot)" if per_decision else "one batched pass",
     }
 
 
@@ -226,23 +248,37 @@ def main() -> None:
     payload["report_preset"] = list(rows.values())
 
     if "throughput" in parts:
-        torch_rows = [torch_throughput(500 if quick else 3000, t) for t in (1, 2)]
+        n_torch = 500 if quick else 3000
+        torch_rows = [torch_throughput(n_torch, t) for t in (1, 2)]
         print(f"torch loop (1 and 2 threads): {torch_rows}", flush=True)
         # the baseline is the faster of the two (1 thread, for a network this small)
         torch_row = max(
             (r for r in torch_rows if r is not None), key=lambda r: r["steps_per_s"], default=None
         )
+        literal = None
+        if torch_row is not None:
+            literal = torch_throughput(n_torch // 3, torch_row["torch_threads"], per_decision=True)
+            print(f"torch loop, a forward pass per decision: {literal}", flush=True)
         jax_rows = []
-        for seeds in (1, 4, 16):
+        for seeds in (1, 2, 4, 8):
             jax_rows.append(jax_throughput(seeds, 20 if quick else 50))
             print(f"jax trainer: {jax_rows[-1]}", flush=True)
-        payload["throughput"] = {"jax": jax_rows, "torch": torch_row, "torch_runs": torch_rows}
-        if torch_row is not None:
-            base = torch_row["steps_per_s"]
-            payload["throughput"]["ratio_vs_torch"] = {
-                str(r["seeds"]): round(r["steps_per_s"] / base, 1) for r in jax_rows
-            }
-            print(f"ratio (jax / torch) by seeds: {payload['throughput']['ratio_vs_torch']}")
+        payload["throughput"] = {
+            "jax": jax_rows,
+            "torch": torch_row,
+            "torch_runs": torch_rows,
+            "torch_per_decision": literal,
+        }
+        if torch_row is not None and literal is not None:
+            for key, base in (
+                ("ratio_vs_torch", torch_row),
+                ("ratio_vs_torch_per_decision", literal),
+            ):
+                payload["throughput"][key] = {
+                    str(r["seeds"]): round(r["steps_per_s"] / base["steps_per_s"], 1)
+                    for r in jax_rows
+                }
+                print(f"{key} by seeds: {payload['throughput'][key]}")
     print(f"wrote {write_result('train', payload)}")
 
 

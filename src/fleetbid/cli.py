@@ -960,7 +960,10 @@ def main(argv: list[str] | None = None) -> int:
     """Run the CLI; map bad input to exit 2 with one line and internal failures to exit 1."""
     args = sys.argv[1:] if argv is None else argv
     try:
-        app(args=args, prog_name="fleetbid", standalone_mode=False)
+        result = app(args=args, prog_name="fleetbid", standalone_mode=False)
+        if result == 130:  # Typer turns Ctrl-C into Exit(130) and returns its code here
+            sys.stderr.write("fleetbid: interrupted\n")
+            return 130
     except typer.Exit as exc:
         return int(exc.exit_code)
     except (typer.Abort, KeyboardInterrupt):

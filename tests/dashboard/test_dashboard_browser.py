@@ -237,13 +237,25 @@ def test_training_view__loads_a_policy_into_the_live_fleet(
 
 def test_dashboard__phone_size(phone: Page, demo: Demo) -> None:
     pg = _open(phone)
+    # what sticks out past the screen, other than content of a scrolled box
+    too_wide = """() => [...document.querySelectorAll("body *")]
+        .filter((e) => !e.parentElement.closest(".scroll"))
+        .filter((e) => e.getBoundingClientRect().right > 390.5)
+        .map((e) => e.id || e.className || e.tagName)"""
     width = pg.evaluate("() => document.documentElement.scrollWidth")
-    assert width <= PHONE["width"], "no horizontal scrolling of the page at phone width"
-    assert pg.locator("g.robot").count() == ROBOTS
+    assert width <= PHONE["width"], f"horizontal scrolling at phone width: {pg.evaluate(too_wide)}"
+    # and again with every panel filled: auction rounds, held tasks and KPI charts drawn
+    pg.wait_for_selector("#rounds .round table", timeout=20000)
+    pg.wait_for_selector("#charts svg.chart", timeout=20000)
     pg.wait_for_timeout(800)
+    width = pg.evaluate("() => document.documentElement.scrollWidth")
+    assert width <= PHONE["width"], f"horizontal scrolling at phone width: {pg.evaluate(too_wide)}"
+    assert pg.locator("g.robot").count() == ROBOTS
     phone.shot("dashboard-phone")
     pg.goto("/training")
     pg.wait_for_selector('svg.chart[data-col="reward"] path.series.smooth')
+    width = pg.evaluate("() => document.documentElement.scrollWidth")
+    assert width <= PHONE["width"], f"training view scrolls sideways: {pg.evaluate(too_wide)}"
     phone.shot("training-phone")
     assert phone.errors == []
 

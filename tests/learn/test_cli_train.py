@@ -95,3 +95,29 @@ def test_train__resume_refuses_a_corrupt_checkpoint(
     assert len(err) == 1 and "corrupt" in err[0]
     assert main(["train", "--resume", str(tmp_path / "none")]) == 2
     assert "config.json is missing" in capsys.readouterr().err
+
+
+def test_train__ctrl_c_leaves_a_resumable_checkpoint(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    argv = [*TINY[:-1], "100000", "--set", "chunk=2", "--out", str(out), "--device", "cpu"]
+    code = "import sys; from fleetbid.cli import entry; sys.argv[0] = 'fleetbid'; entry()"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "train", *argv], stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "checkpoint.npz").is_file() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert f"fleetbid train --resume {out}" in err
+    from fleetbid.learn import dqn
+
+    cfg = dqn.load_config(out)
+    done = int(dqn.load_checkpoint(out / "checkpoint.npz", dqn.abstract_states(cfg)).episode[0])
+    assert done >= 2 and done % 2 == 0

@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from jax import lax
+from jax.flatten_util import ravel_pytree
 
 from fleetbid.core import policy as core_policy
 from fleetbid.core.auction import NUM_LEVELS
@@ -395,9 +396,12 @@ class Transition:
     next_ok: Array  # (n, K) bool, the slots the agent may bid on then
     discount: Array  # (n,) float32, γ^τ
     done: Array  # (n,) bool, the episode terminated before a next decision
+    next_value: Array  # (n,) float32, max Q_target(o', ·) when cached (see make_trainer), else 0
 
     def pack(self) -> Array:
-        """``(n, F + 4 + K + K·F)`` float32 rows (bid levels and flags are exact in float32)."""
+        """``(n, F + 5 + K + K·F)`` float32 rows (bid levels and flags are exact in float32):
+        ``o, b, R, γ^τ, done, value`` first (all a gradient step needs when the values are
+        cached, see :func:`make_trainer`), then the mask and observation of ``o'``."""
         n = self.action.shape[0]
         f32 = jnp.float32
         return jnp.concatenate(
@@ -407,6 +411,7 @@ class Transition:
                 self.reward.astype(f32)[:, None],
                 self.discount.astype(f32)[:, None],
                 self.done.astype(f32)[:, None],
+                self.next_value.astype(f32)[:, None],
                 self.next_ok.astype(f32),
                 self.next_obs.astype(f32).reshape(n, -1),
             ],
@@ -415,20 +420,24 @@ class Transition:
 
     @staticmethod
     def unpack(rows: Array, lookahead: int, num_features: int) -> Transition:
-        f, k = num_features, lookahead
+        """The inverse of :meth:`pack`; rows cut after the value give empty ``o'`` fields."""
+        f, k, n = num_features, lookahead, rows.shape[0]
+        head = f + 5
+        has_next = rows.shape[1] > head
         return Transition(
             obs=rows[:, :f],
             action=rows[:, f].astype(jnp.int32),
             reward=rows[:, f + 1],
             discount=rows[:, f + 2],
             done=rows[:, f + 3] > 0.5,
-            next_ok=rows[:, f + 4 : f + 4 + k] > 0.5,
-            next_obs=rows[:, f + 4 + k :].reshape(rows.shape[0], k, f),
+            next_value=rows[:, f + 4],
+            next_ok=rows[:, head : head + k] > 0.5 if has_next else jnp.zeros((n, k), bool),
+            next_obs=(rows[:, head + k :].reshape(n, k, f) if has_next else jnp.zeros((n, k, f))),
         )
 
 
 def row_width(lookahead: int, num_features: int) -> int:
-    return num_features + 4 + lookahead + lookahead * num_features
+    return num_features + 5 + lookahead + lookahead * num_features
 
 
 @jax.tree_util.register_dataclass
@@ -460,7 +469,8 @@ class TrainState:
     target: dict[str, Array]
     opt_state: Any
     replay: Replay
-    key: Array  # (2,) uint32
+    key: Array  # (2,) uint32, the run's key: with ``draws`` it seeds every step's numbers
+    draws: Array  # () int32, steps drawn so far (the counter of the step generator)
     episode: Array  # () int32, episodes done
     updates: Array  # () int32, gradient steps done
 
@@ -553,16 +563,48 @@ def push(rb: Replay, valid: Array, rows: Array) -> Replay:
     )
 
 
-def sample(rb: Replay, key: Array, batch_size: int) -> Array:
-    """``(…, B, W)`` rows drawn uniformly from each memory (one key per leading index)."""
+def sample(rb: Replay, u: Array, columns: int | None = None) -> Array:
+    """``(…, B, W)`` rows drawn uniformly from each memory, given ``(…, B)`` uniforms; with
+    ``columns``, only the first that many columns of each row are read."""
     lead, size = rb.ptr.shape, rb.rows.shape[-2]
     nb = math.prod(lead)
-    keys = key.reshape(nb, -1)
-    held = jnp.maximum(rb.size.reshape(nb), 1)
-    idx = jax.vmap(lambda k, n: jax.random.randint(k, (batch_size,), 0, n))(keys, held)
+    batch_size = u.shape[-1]
+    held = jnp.maximum(rb.size.reshape(nb, 1), 1)
+    idx = uniform_int(u.reshape(nb, batch_size), held)
     glob = jnp.arange(nb)[:, None] * size + idx
-    rows = rb.rows.reshape(nb * size, -1)[glob.reshape(-1)]
+    flat = rb.rows.reshape(nb * size, -1)
+    rows = (flat if columns is None else flat[:, :columns])[glob.reshape(-1)]
     return rows.reshape((*lead, batch_size, rows.shape[-1]))
+
+
+def step_uniform(key: Array, counter: Array, stream: int, shape: tuple[int, ...]) -> Array:
+    """Uniform float32 numbers in ``[0, 1)`` for one step: a counter-based hash of the run's
+    ``key`` (``(2,)`` uint32), the step ``counter`` and a ``stream`` number.
+
+    ``jax.random`` inside the step loop costs more than the whole simulator step on CPUs (its
+    threefry becomes small loops per call, and per seed under ``vmap``); two rounds of the
+    murmur3 finaliser over distinct counters give well-mixed numbers for exploration and
+    minibatch sampling at the price of a few integer operations.
+    """
+    n = math.prod(shape)
+    x = jnp.arange(n, dtype=jnp.uint32).reshape(shape)
+    salt = jnp.uint32((stream * 0x632BE5AB) & 0xFFFFFFFF)
+    c = counter.astype(jnp.uint32) * jnp.uint32(0x9E3779B1) + salt
+    x = x * jnp.uint32(0x85EBCA77) ^ c ^ key[0]
+    for mix in (key[1], key[0] ^ jnp.uint32(0x27D4EB2F)):
+        x = x ^ mix
+        x = x ^ (x >> 16)
+        x = x * jnp.uint32(0x85EBCA6B)
+        x = x ^ (x >> 13)
+        x = x * jnp.uint32(0xC2B2AE35)
+        x = x ^ (x >> 16)
+    return (x >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
+
+
+def uniform_int(u: Array, high: Array | int) -> Array:
+    """Integers uniform in ``[0, high)`` from uniforms ``u`` in ``[0, 1)``."""
+    high = jnp.asarray(high)
+    return jnp.minimum((u * high.astype(jnp.float32)).astype(jnp.int32), high - 1)
 
 
 def record_step(
@@ -608,6 +650,7 @@ def record_step(
         next_ok=flat(ok),
         discount=flat(pending.disc),
         done=jnp.zeros(num_envs * num_agents, dtype=bool),
+        next_value=jnp.zeros(num_envs * num_agents, jnp.float32),
     )
     pending = Pending(
         obs=jnp.where(decide[..., None], o_dec, pending.obs),
@@ -633,6 +676,7 @@ def record_step(
         next_ok=flat(ok2 & ~terminated[:, None, None]),
         discount=flat(pending.disc),
         done=flat(jnp.broadcast_to(terminated[:, None], flush.shape)),
+        next_value=jnp.zeros(num_envs * num_agents, jnp.float32),
     )
     pending = dataclasses.replace(pending, active=pending.active & ~flush)
     both = jax.tree_util.tree_map(lambda x, y: jnp.concatenate([x, y]), closed, ended_tr)
@@ -699,6 +743,7 @@ class Trainer(NamedTuple):
 
     init: Callable[[Array], TrainState]
     make_run: Callable[[int | None], Callable[..., tuple[TrainState, EpisodeOut]]]
+    update: Callable[[Learner, Array, Array], tuple[Learner, Array, Array]]  # one gradient step
     spec: nets.NetSpec
     params: env.EnvParams
 
@@ -741,28 +786,42 @@ def make_trainer(config: DQNConfig) -> Trainer:
         return TrainState(
             params=params,
             target=jax.tree_util.tree_map(jnp.copy, params),
-            opt_state=opt.init(params),
+            opt_state=opt.init(ravel_pytree(params)[0]),
             replay=replay,
             key=key,
+            draws=jnp.zeros((), jnp.int32),
             episode=jnp.zeros((), jnp.int32),
             updates=jnp.zeros((), jnp.int32),
         )
+
+    # With the target network fixed between copies (no Double DQN, copies per episode), the
+    # bootstrap value of a transition does not change until the next copy: it is computed once
+    # when the transition is stored and for the whole memory at each copy, instead of K
+    # forward passes per sampled transition and gradient step (the same targets, 3x fewer
+    # FLOPs per step on the report preset).
+    cache_values = not config.double_dqn and config.target_update_steps == 0
+
+    def next_values(target: nets.Params, tr: Transition, online: nets.Params | None) -> Array:
+        """``(n,)`` bootstrap values ``max_{k', b'} Q_target(o'_{k'}, b')`` over the decisions
+        of ``o'`` (Double DQN: the online network's choice, valued by the target); 0 where the
+        episode terminated or ``o'`` offers no decision."""
+        n = tr.action.shape[0]
+        q_next = nets.q_values(spec, target, tr.next_obs).reshape(n, -1)
+        mask = core_policy.decision_mask(jnp, tr.next_ok).reshape(q_next.shape)  # slot-major
+        if config.double_dqn and online is not None:
+            chooser = nets.q_values(spec, online, tr.next_obs).reshape(q_next.shape)
+            best = jnp.argmax(jnp.where(mask, chooser, -jnp.inf), axis=-1)
+            value = jnp.take_along_axis(q_next, best[:, None], axis=1)[:, 0]
+        else:
+            value = jnp.where(mask, q_next, -jnp.inf).max(axis=-1)
+        return jnp.where(mask.any(axis=-1) & ~tr.done, value, 0.0)
 
     def td_loss(
         params: nets.Params, target: nets.Params, batch: Transition, key: Array
     ) -> tuple[Array, Array]:
         q = nets.q_values(spec, params, batch.obs, key)
         q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=1)[:, 0]
-        q_next = nets.q_values(spec, target, batch.next_obs).reshape(batch.action.shape[0], -1)
-        mask = core_policy.decision_mask(jnp, batch.next_ok).reshape(q_next.shape)  # slot-major
-        if config.double_dqn:
-            online = nets.q_values(spec, params, batch.next_obs).reshape(q_next.shape)
-            best = jnp.argmax(jnp.where(mask, online, -jnp.inf), axis=-1)
-            value = jnp.take_along_axis(q_next, best[:, None], axis=1)[:, 0]
-        else:
-            value = jnp.where(mask, q_next, -jnp.inf).max(axis=-1)
-        bootstrap = mask.any(axis=-1) & ~batch.done
-        value = jnp.where(bootstrap, value, 0.0)
+        value = batch.next_value if cache_values else next_values(target, batch, params)
         y = lax.stop_gradient(batch.reward + batch.discount * value)
         td = q_taken - y
         if config.loss == "huber":
@@ -777,8 +836,11 @@ def make_trainer(config: DQNConfig) -> Trainer:
         (loss, q_mean), grads = jax.value_and_grad(td_loss, has_aux=True)(
             learner.params, learner.target, batch, key
         )
-        updates, opt_state = opt.update(grads, learner.opt_state, learner.params)
-        params = optax.apply_updates(learner.params, updates)
+        # Adam on one flat vector: the same arithmetic as per array, in a few fused loops
+        # instead of a few per parameter array
+        flat, unravel = ravel_pytree(learner.params)
+        updates, opt_state = opt.update(ravel_pytree(grads)[0], learner.opt_state, flat)
+        params = unravel(optax.apply_updates(flat, updates))
         n = learner.updates + 1
         target = learner.target
         if config.target_update_steps > 0:
@@ -793,25 +855,25 @@ def make_trainer(config: DQNConfig) -> Trainer:
         zero = jnp.zeros((), jnp.float32)
         return lax.cond(can, lambda lr: update(lr, rows, key), lambda lr: (lr, zero, zero), learner)
 
-    def act(key: Array, params: nets.Params, obs: Array, ok: Array, eps: Array) -> Array:
+    def act(ts: TrainState, obs: Array, ok: Array, eps: Array) -> Array:
         """ε-greedy bids ``(E, A, K)``: per (agent, slot) for ``slot`` decoding (Algorithm 3),
         per agent (a random level, on a random biddable slot) for ``joint``."""
-        k_explore, k_rand, k_slot = jax.random.split(key, 3)
         # the fast evaluation; q_exact (what export and validation use) agrees to float32
         # rounding, and ε-greedy exploration does not need the bit-exact argmax
-        q = nets.q_values(spec, params, obs)
+        q = nets.q_values(spec, ts.params, obs)
         greedy = core_policy.decode(jnp, q, ok, config.decoding).astype(jnp.int32)
+        shape = greedy.shape
         if config.decoding == "slot":
-            rand = jax.random.randint(k_rand, greedy.shape, 0, NUM_LEVELS, dtype=jnp.int32)
-            explore = jax.random.uniform(k_explore, greedy.shape) < eps
+            rand = uniform_int(step_uniform(ts.key, ts.draws, 0, shape), NUM_LEVELS)
+            explore = step_uniform(ts.key, ts.draws, 1, shape) < eps
         else:
-            level = jax.random.randint(k_rand, greedy.shape[:-1], 0, NUM_LEVELS, dtype=jnp.int32)
-            pick = jax.random.uniform(k_slot, greedy.shape)
+            level = uniform_int(step_uniform(ts.key, ts.draws, 0, shape[:-1]), NUM_LEVELS)
+            pick = step_uniform(ts.key, ts.draws, 2, shape)
             slot = jnp.argmax(jnp.where(ok, pick, -1.0), axis=-1)
-            chosen = jnp.arange(greedy.shape[-1]) == slot[..., None]
+            chosen = jnp.arange(shape[-1]) == slot[..., None]
             rand = jnp.where(chosen & ok, level[..., None], 0)
-            explore = jax.random.uniform(k_explore, greedy.shape[:-1])[..., None] < eps
-        return jnp.where(explore, rand, greedy)
+            explore = step_uniform(ts.key, ts.draws, 1, shape[:-1])[..., None] < eps
+        return jnp.where(explore, rand, greedy).astype(jnp.int32)
 
     observe_all = jax.vmap(lambda s: observe(env.view(s), config.observation))
     reset_all = jax.vmap(env.reset, in_axes=(0, None))
@@ -825,6 +887,17 @@ def make_trainer(config: DQNConfig) -> Trainer:
                 lambda t, p: jnp.where(copy, p, t), ts.target, ts.params
             )
             ts = dataclasses.replace(ts, target=target)
+            if cache_values:
+
+                def refresh(rows: Array) -> Array:
+                    values = next_values(target, Transition.unpack(rows, k, n_feat), None)
+                    col = n_feat + 4  # the value column of Transition.pack
+                    return jnp.concatenate(
+                        [rows[:, :col], values[:, None], rows[:, col + 1 :]], axis=1
+                    )
+
+                rows = lax.cond(copy, refresh, lambda r: r, ts.replay.rows)
+                ts = dataclasses.replace(ts, replay=dataclasses.replace(ts.replay, rows=rows))
         s = reset_all(inst, params_env)
         obs, ok = observe_all(s)
         pending = Pending(
@@ -837,12 +910,11 @@ def make_trainer(config: DQNConfig) -> Trainer:
         zf, zi = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
         return Carry(ts, s, obs, ok, pending, epsilon(config, ts.episode), zf, zf, zi, zi, zi)
 
-    def env_part(c: Carry) -> tuple[Carry, Array, Array, Array, Array]:
+    def env_part(c: Carry) -> tuple[Carry, Array, Array, Array]:
         """Bids, one environment step and the §6 bookkeeping for one seed's ``E`` episodes."""
         live = ~c.env.done
         running = live.any()
-        key, k_act, k_upd = jax.random.split(c.ts.key, 3)
-        bids = act(k_act, c.ts.params, c.obs, c.ok, c.eps)
+        bids = act(c.ts, c.obs, c.ok, c.eps)
         s2, reward = step_all(c.env, bids)
         reward = learning_reward(config, c.env, s2, reward, bids, c.ok)
         obs2, ok2 = observe_all(s2)
@@ -859,9 +931,8 @@ def make_trainer(config: DQNConfig) -> Trainer:
             live,
             gamma,
         )
-        ts = dataclasses.replace(c.ts, key=jnp.where(running, key, c.ts.key))
         c = c._replace(
-            ts=ts,
+            ts=c.ts,
             env=s2,
             obs=obs2,
             ok=ok2,
@@ -869,7 +940,9 @@ def make_trainer(config: DQNConfig) -> Trainer:
             transitions=c.transitions + valid.sum(dtype=jnp.int32),
             env_steps=c.env_steps + live.sum(dtype=jnp.int32),
         )
-        return c, rows.pack(), valid, running, k_upd
+        if cache_values:
+            rows = dataclasses.replace(rows, next_value=next_values(c.ts.target, rows, None))
+        return c, rows.pack(), valid, running
 
     def body(c: Carry, smap: Callable[[Callable[..., Any]], Callable[..., Any]]) -> Carry:
         """One step of every seed (``smap`` maps over seeds, or is the identity for one).
@@ -877,17 +950,19 @@ def make_trainer(config: DQNConfig) -> Trainer:
         A seed whose episodes have all ended is left exactly as it is (its key included), so
         each seed's run does not depend on which other seeds share the program.
         """
-        c, rows, valid, running, k_upd = smap(env_part)(c)
+        c, rows, valid, running = smap(env_part)(c)
         rb = push(c.ts.replay, valid, rows)
         can = running & (rb.size >= config.learning_starts)
         ts = c.ts
         learner = Learner(ts.params, ts.target, ts.opt_state, ts.updates)
         loss = q = jnp.zeros(can.shape, jnp.float32)
-        for _ in range(config.updates_per_step):
-            keys = smap(lambda kk: jax.random.split(kk, 3))(k_upd)
-            k_upd, k_idx, k_drop = keys[..., 0, :], keys[..., 1, :], keys[..., 2, :]
-            batch = sample(rb, k_idx, config.batch_size)
-            learner, l1, q1 = smap(maybe_update)(can, learner, batch, k_drop)
+        b = config.batch_size
+        for u in range(config.updates_per_step):
+            picks = smap(lambda t, u=u: step_uniform(t.key, t.draws, 8 + u, (b,)))(ts)
+            batch = sample(rb, picks, n_feat + 5 if cache_values else None)
+            # dropout (CNN only) takes a jax.random key; for the MLP this is dead code
+            drop = smap(lambda t, u=u: jax.random.fold_in(t.key, t.draws * 16 + u))(ts)
+            learner, l1, q1 = smap(maybe_update)(can, learner, batch, drop)
             loss, q = loss + l1, q + q1
         ts = TrainState(
             params=learner.params,
@@ -895,6 +970,7 @@ def make_trainer(config: DQNConfig) -> Trainer:
             opt_state=learner.opt_state,
             replay=rb,
             key=ts.key,
+            draws=ts.draws + running.astype(jnp.int32),
             episode=ts.episode,
             updates=learner.updates,
         )
@@ -957,7 +1033,7 @@ def make_trainer(config: DQNConfig) -> Trainer:
 
         return run
 
-    return Trainer(init=init, make_run=make_run, spec=spec, params=params_env)
+    return Trainer(init=init, make_run=make_run, update=update, spec=spec, params=params_env)
 
 
 def make_train(
