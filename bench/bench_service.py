@@ -12,8 +12,11 @@
    threads in this process (which take a core of their own and report less).
    Target: >= 300 creations per second on SQLite.
 
-The DQN row is skipped: the policy export (policy.npz + policy.json) is another issue; the
-server's ``--policy`` path runs the same round with the exported network once it exists.
+The dqn rows run the same rounds with the server bidding for every robot by an exported
+policy (``--policy DIR``, K = 20; by default a short ``fleetbid train --preset fleetbid`` run
+made here: the latency depends on the network, not on how well it was trained). The policy runs
+in NumPy (``fleetbid.core.policy.Policy.bid_levels``: BLAS with a rounding bound, exact
+arithmetic only for the pairs the bound cannot settle).
 
 Run: ``.venv/bin/python bench/bench_service.py [--quick] [--postgres URL]``
 Results: ``bench/results/service.json``.
@@ -78,9 +81,23 @@ def random_task(rng: np.random.Generator) -> dict[str, Any]:
             return {"start": start, "end": end, "ability": int(rng.integers(0, 3))}
 
 
-def round_latency(dispatcher: str, robots: int, rounds: int, seed: int) -> dict[str, Any]:
+def train_policy(seed: int) -> Path:
+    """A K = 20 policy from a short ``fleetbid train`` run (latency does not depend on how well
+    it was trained, only on the network: the fleetbid preset's MLP)."""
+    out = Path(tempfile.mkdtemp(prefix="fleetbid-bench-policy-")) / "run"
+    argv = ["train", "--preset", "fleetbid", "--agents", "4", "--tasks", "20", "--lookahead", "20"]
+    argv += ["--episodes", "8", "--seeds", str(seed), "--out", str(out), "--device", "cpu"]
+    fleetbid = Path(sys.executable).with_name("fleetbid")
+    subprocess.run([str(fleetbid), *argv], check=True, capture_output=True)
+    return out
+
+
+def round_latency(
+    dispatcher: str, robots: int, rounds: int, seed: int, policy: Path | None = None
+) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="fleetbid-bench-"))
-    server = start(f"sqlite:///{tmp / 'bench.db'}", dispatcher=dispatcher, lookahead=20)
+    extra: dict[str, Any] = {} if policy is None else {"policy": policy}
+    server = start(f"sqlite:///{tmp / 'bench.db'}", dispatcher=dispatcher, lookahead=20, **extra)
     rng = np.random.default_rng(seed)
     try:
         with httpx.Client(base_url=server.url, timeout=60) as c:
@@ -110,7 +127,7 @@ def round_latency(dispatcher: str, robots: int, rounds: int, seed: int) -> dict[
     d = np.asarray(durations)
     w = np.asarray(walls)
     return {
-        "dispatcher": dispatcher,
+        "dispatcher": dispatcher if policy is None else f"dqn ({policy.name})",
         "robots": robots,
         "queued": 20,
         "rounds": len(durations),
@@ -257,6 +274,12 @@ def main() -> None:
     parser.add_argument(
         "--part", choices=("all", "rounds", "creation"), default="all", help="what to run"
     )
+    parser.add_argument(
+        "--policy",
+        type=Path,
+        default=None,
+        help="exported policy folder with K = 20 for the dqn rows (default: train a short one)",
+    )
     args = parser.parse_args()
     rounds = {100: 30, 1000: 10} if args.quick else {100: 300, 1000: 100}
     n_tasks = 300 if args.quick else 3000
@@ -274,7 +297,17 @@ def main() -> None:
                 f"{dispatcher:<10} {robots:>6} {row['median_ms']:>10.2f} {row['p99_ms']:>8.2f} "
                 f"{row['target_p99_ms']:>7.0f}  {row['http_p99_ms']:.2f}"
             )
-    print("dqn: skipped (the DQN policy export is another issue; --policy loads it once it exists)")
+    dqn_note = "not run (--part creation)"
+    if args.part != "creation":
+        policy = args.policy or train_policy(args.seed)
+        dqn_note = f"exported policy {policy} (NumPy inference, server-side bids for every robot)"
+        for robots in (100, 1000):
+            row = round_latency("hungarian", robots, rounds[robots], args.seed, policy=policy)
+            latency.append(row)
+            print(
+                f"{'dqn':<10} {robots:>6} {row['median_ms']:>10.2f} {row['p99_ms']:>8.2f} "
+                f"{row['target_p99_ms']:>7.0f}  {row['http_p99_ms']:.2f}"
+            )
 
     client = args.client
     if client == "auto":
@@ -301,7 +334,7 @@ def main() -> None:
         {
             "load_average_after": list(os.getloadavg()),
             "round_latency": latency,
-            "dqn": "skipped: the DQN policy export (policy.npz + policy.json) is not built yet",
+            "dqn": dqn_note,
             "task_creation": creation,
         },
     )

@@ -16,10 +16,14 @@ import pytest
 from fleetbid.core.policy import (
     OBSERVATIONS,
     PolicyError,
+    contenders,
     context_features,
     decode,
+    fast_forward,
+    forward,
     load_policy,
     policy_observation,
+    split_numpy,
 )
 from fleetbid.learn import dqn, networks
 from fleetbid.learn.export import export_policy
@@ -195,3 +199,68 @@ def test_load_policy__runs_in_a_process_where_jax_cannot_be_imported(exported: P
     )
     assert done.returncode == 0, done.stderr
     assert "completed" in done.stdout
+
+
+def test_fast_forward__bound_holds_on_random_networks() -> None:
+    rng = np.random.default_rng(5)
+    for trial in range(20):
+        widths = [15, int(rng.integers(1, 300)), int(rng.integers(1, 300)), 11][: 2 + trial % 3]
+        widths[-1] = 11
+        scale = 10.0 ** rng.uniform(-3, 3)
+        params = {}
+        for i in range(len(widths) - 1):
+            w = rng.normal(0, scale / np.sqrt(widths[i]), (widths[i], widths[i + 1]))
+            params[f"W{i}"] = w.astype(np.float32)
+            params[f"b{i}"] = rng.normal(0, scale, widths[i + 1]).astype(np.float32)
+        meta = {"architecture": "mlp", "layers": len(widths) - 1}
+        obs = rng.uniform(-2, 2, (50, 3, 15)).astype(np.float32)
+        exact = np.asarray(forward(meta, params, obs, np, split_numpy), dtype=np.float64)
+        q, err = fast_forward(meta, params, obs)
+        assert q.shape == err.shape == exact.shape
+        assert np.all(np.abs(exact - q) <= err), trial
+        assert np.all(err < 1e-2 * (np.abs(exact).max() + scale))  # a bound, not a blanket
+
+
+@pytest.mark.parametrize("decoding", ["slot", "joint"])
+def test_bid_levels__near_ties_fall_back_to_the_exact_values(
+    decoding: str, states: list[env.EnvState], tmp_path: Path
+) -> None:
+    """Output columns that tie exactly or differ in the last bits: the fast path cannot tell
+    them apart, recomputes those agents exactly, and bids as decoding the exact Q-values."""
+    spec = networks.NetSpec("mlp", "features", 3, (10, 10), hidden=(32,), decoding=decoding)
+    params = jax.device_get(networks.init_params(spec, jax.random.PRNGKey(4)))
+    w, b = np.array(params["W1"]), np.array(params["b1"])
+    w[:, 7] = w[:, 3]  # an exact tie between levels 3 and 7
+    b[7] = b[3]
+    w[:, 9] = np.nextafter(w[:, 2], np.float32(np.inf))  # a near tie, 1 ulp apart
+    b[9] = b[2]
+    b[5] = b[6] + np.float32(1e-3)  # levels 5 and 6 differ in the bias only
+    w[:, 5] = w[:, 6]
+    params = {**params, "W1": w, "b1": b}
+    export_policy(tmp_path, spec, params)
+    policy = load_policy(tmp_path)
+    unsure = 0
+    for s in states:
+        view = env.to_auction_view(env.view(s))
+        obs = policy_observation(view, spec.observation)
+        exact = decode(np, policy.q_values(obs), view.biddable(), decoding)
+        np.testing.assert_array_equal(policy.bid_levels(view), exact)
+        q, err = fast_forward(policy.meta, policy.params, obs)
+        unsure += int(contenders(q, err, view.biddable(), decoding).sum())
+    assert unsure > 0, "the near ties should have needed the exact path"
+
+
+def test_context_features__large_fleet_path_equals_the_pairwise_one() -> None:
+    """Fleets above 32 agents take the sorted path; ties and far (non-bidding) pairs included."""
+    from fleetbid.core import policy as core_policy
+
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        a, k = int(rng.integers(33, 120)), int(rng.integers(1, 8))
+        dist = (rng.integers(0, 6, (a, k)) / 5).astype(np.float32)  # many ties
+        ok = rng.random((a, k)) < 0.7
+        bidding = np.where(ok, dist, np.float32(2.0))
+        others = np.where(np.eye(a, dtype=bool)[:, :, None], np.float32(2.0), bidding[None])
+        got = core_policy._others_sorted(bidding, dist)
+        np.testing.assert_array_equal(got[0], others.min(axis=1))
+        np.testing.assert_array_equal(got[1], (others < dist[:, None, :]).sum(axis=1))

@@ -206,11 +206,17 @@ def context_features(
     ok = eligible[:, None] & capable  # (A, K) pairs whose bid can count
     busy = (agent_mask & ~eligible)[:, None] & capable
     far, lo, hi = f32(2.0), f32(-1.0), f32(1.0)
-    self_pair = xp.eye(num_agents, dtype=bool)[:, :, None]  # (A, A', 1)
-    others = xp.where(self_pair, far, xp.where(ok, dist, far)[None, :, :])  # (A, A', K)
-    gap_other = xp.clip(dist - others.min(axis=1), lo, hi)
+    bidding = xp.where(ok, dist, far)  # (A, K)
+    if xp is np and num_agents > 32:
+        nearest_other, count = _others_sorted(bidding, dist)
+    else:  # the (A, A', K) comparison: small fleets and traced code (JAX)
+        self_pair = xp.eye(num_agents, dtype=bool)[:, :, None]  # (A, A', 1)
+        others = xp.where(self_pair, far, bidding[None, :, :])  # (A, A', K)
+        nearest_other = others.min(axis=1)
+        count = (others < dist[:, None, :]).sum(axis=1)
+    gap_other = xp.clip(dist - nearest_other, lo, hi)
     gap_busy = xp.clip(dist - xp.where(busy, dist, far).min(axis=0)[None, :], lo, hi)
-    nearer = (others < dist[:, None, :]).sum(axis=1).astype(f32) * inv_agents
+    nearer = count.astype(f32) * inv_agents
     gap_slot = dist - xp.where(ok, dist, far).min(axis=1, keepdims=True)
     zero = f32(0.0)
     per_pair = [xp.where(ok, v, zero) for v in (gap_other, gap_busy, nearer, gap_slot)]
@@ -218,6 +224,23 @@ def context_features(
     share = xp.broadcast_to(eligible.sum().astype(f32) * inv_agents, shape)
     slots = xp.broadcast_to(slot_valid.sum().astype(f32) * inv_slots, shape)
     return xp.stack([*per_pair, share, slots], axis=-1)
+
+
+def _others_sorted(bidding: Any, dist: Any) -> tuple[Any, Any]:
+    """``(A, K)`` the nearest *other* bidder's distance and how many others are strictly
+    nearer than the agent, per task, in ``O(A·K·log A)`` (for large fleets on the server):
+    the same values as the ``(A, A', K)`` comparison of :func:`context_features`."""
+    num_slots = bidding.shape[1]
+    order = np.argsort(bidding, axis=0, kind="stable")
+    ranked = np.take_along_axis(bidding, order, axis=0)
+    is_first = np.zeros(bidding.shape, dtype=bool)
+    is_first[order[0], np.arange(num_slots)] = True
+    nearest_other = np.where(is_first, ranked[1], ranked[0])
+    count = np.empty(bidding.shape, dtype=np.int64)
+    for k in range(num_slots):
+        count[:, k] = np.searchsorted(ranked[:, k], dist[:, k], side="left")
+    count -= bidding < dist  # the agent itself, where it is among the nearer ones
+    return nearest_other, count
 
 
 def policy_observation(view: AuctionView, observation: str) -> npt.NDArray[np.float32]:
@@ -290,13 +313,112 @@ class Policy:
         return np.asarray(forward(self.meta, self.params, x, np, split_numpy), dtype=np.float32)
 
     def bid_levels(self, view: AuctionView) -> IntArray:
-        """``(A, K)`` greedy bid levels (ε = 0); 0 where the agent cannot bid (SPEC §3)."""
-        q = self.q_values(policy_observation(view, self.observation))
-        return decode(np, q, view.biddable(), self.decoding).astype(np.int64)
+        """``(A, K)`` greedy bid levels (ε = 0); 0 where the agent cannot bid (SPEC §3).
+
+        The same levels as decoding :meth:`q_values`, computed fast: only the (agent, slot)
+        pairs the agent may bid on are evaluated (the others cannot be chosen); an MLP's
+        Q-values come from BLAS with a bound on their distance to the exact ones
+        (:func:`fast_forward`), and only the pairs that bound cannot rule out are recomputed
+        exactly (:func:`contenders`).
+        """
+        with _one_blas_thread():
+            return self._bid_levels(view)
+
+    def _bid_levels(self, view: AuctionView) -> IntArray:
+        obs = policy_observation(view, self.observation)
+        ok = view.biddable()
+        if self.meta["architecture"] != "mlp" or not ok.any():
+            return decode(np, self.q_values(obs), ok, self.decoding).astype(np.int64)
+        q = np.zeros((*ok.shape, NUM_LEVELS))
+        err = np.zeros_like(q)
+        q[ok], err[ok] = fast_forward(self.meta, self.params, obs[ok])
+        redo = contenders(q, err, ok, self.decoding)
+        if redo.any():  # float32 values are exact in the float64 array
+            q[redo] = self.q_values(obs[redo])
+        return decode(np, q, ok, self.decoding).astype(np.int64)
 
     def __call__(self, view: AuctionView, rng: np.random.Generator) -> IntArray:
         """A :data:`fleetbid.core.dispatchers.Dispatcher`: ``(view, rng) -> bids``."""
         return self.bid_levels(view)
+
+
+_U32 = 2.0**-24  # unit roundoff of float32
+_BLAS: list[Any] = []
+
+
+def _one_blas_thread() -> Any:
+    """A context in which BLAS runs on one thread: a round's products are small, and a BLAS
+    that spreads them over busy cores waits for the slowest (measured 20x slower under load
+    on 2 cores); the server and robot processes have other work for the other cores."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
+
+
+def fast_forward(
+    meta: Mapping[str, Any], params: Mapping[str, Any], obs: Any
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """An MLP's Q-values by float32 BLAS, and a bound on how far :func:`forward` can be.
+
+    Returns ``(q, err)`` with ``|forward(obs) - q| <= err`` elementwise. Per layer, with ``x̂``
+    the exact path's input, ``x̃`` this one's and ``e >= |x̂ - x̃|``: the exact path rounds
+    ``m = 4n`` additions (error at most ``m·u·(|b| + |x̂|·|W|)``: its partial products are
+    exact and share the signs of ``x·w``), BLAS some order of ``n + 1`` (at most
+    ``(n+1)·u·(|b| + |x̃|·|W|)``), and the inputs differ by at most ``e·|W|``. With
+    ``|x̂| <= |x̃| + e`` and ``c = (5n+1)·u`` the sum is at most
+    ``c·|b| + (c·|x̃| + (1+c)·e)·|W|``: one more product per layer, by BLAS too (non-negative
+    terms, inflated by 2 % for its own rounding). ReLU does not increase a difference.
+    """
+    x = np.ascontiguousarray(obs, dtype=np.float32)
+    lead = x.shape[:-1]
+    x = x.reshape(-1, x.shape[-1])
+    e = np.zeros_like(x)
+    err = e
+    layers = int(meta["layers"])
+    for i in range(layers):
+        w, b = params[f"W{i}"], params[f"b{i}"]
+        c = np.float32((5 * w.shape[0] + 1) * _U32 * 1.02)
+        g = c * np.abs(x) + (np.float32(1.0) + c) * e
+        err = (c * np.abs(b) + g @ np.abs(w)) * np.float32(1.02)
+        x = x @ w + b
+        if i < layers - 1:
+            x = np.maximum(x, np.float32(0.0))
+            e = err
+    q = x.astype(np.float64)
+    # float32 rounding of the bound itself: 2 % more, and a float32 ulp of q
+    bound = err.astype(np.float64) * 1.02 + np.abs(q) * 2.0**-22 + 1e-30
+    return q.reshape((*lead, q.shape[-1])), bound.reshape((*lead, q.shape[-1]))
+
+
+def contenders(q: Any, err: Any, ok: Any, decoding: str) -> npt.NDArray[np.bool_]:
+    """``(…, K)``: the (agent, slot) pairs whose exact Q-values are needed to decode as the
+    exact values would, given ``q`` ``(…, K, 11)`` within ``err`` of them; empty when every
+    choice is settled (the best decision beats every other by more than both bounds).
+
+    ``slot`` decoding decides per pair: a pair is needed when its best level is not settled.
+    ``joint`` decides per agent: where its best decision is not settled, every pair holding a
+    decision that could still be the best (upper bound at least the best's lower bound).
+    """
+    ok = np.asarray(ok)
+    lo, hi = q - err, q + err
+    if decoding == "slot":
+        best = np.argmax(q, axis=-1)[..., None]
+        lo_best = np.take_along_axis(lo, best, axis=-1)[..., 0]
+        others = np.where(np.arange(q.shape[-1]) == best, -np.inf, hi).max(axis=-1)
+        settled = (lo_best > others) & np.isfinite(q).all(axis=-1)
+        return np.asarray(ok & ~settled)
+    mask = decision_mask(np, ok)
+    flat = mask.reshape((*mask.shape[:-2], -1))
+    best = np.argmax(np.where(flat, q.reshape(flat.shape), -np.inf), axis=-1)[..., None]
+    lo_best = np.take_along_axis(lo.reshape(flat.shape), best, axis=-1)[..., None]  # (…, 1, 1)
+    hi_m = np.where(mask, hi, -np.inf)
+    finite = np.asarray(np.isfinite(np.where(mask, q, 0.0)).all(axis=(-1, -2)))
+    rival = (hi_m >= lo_best).sum(axis=(-1, -2)) > 1  # the best itself counts once
+    unsettled = (rival | ~finite) & ok.any(axis=-1)
+    could_win = (hi_m >= lo_best).any(axis=-1) | ~finite[..., None]
+    return np.asarray(unsettled[..., None] & could_win & ok)
 
 
 def weight_shapes(meta: Mapping[str, Any]) -> dict[str, tuple[int, ...]]:
