@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -17,6 +18,8 @@ from fleetbid.robot.controller import Controller, RobotConfig
 from fleetbid.service import protocol
 
 TABLE1 = [[0, 0, 0, 0, 0], [1, 6, 1, 3, 2], [7, 0, 0, 1, 3], [4, 8, 0, 2, 0]]
+#: generous, so that a loaded machine does not miss bids; rounds close when all have bid
+WINDOW_S = 10.0
 MATRICES = [
     TABLE1,
     np.random.default_rng(1).integers(0, 11, size=(5, 4)).tolist(),
@@ -58,7 +61,10 @@ def test_bidding__server_side_awards_equal_lookahead_auction(
         live.client.post("/api/robots", json={"id": f"r{j}", "ability": 2})
     live.fleet.server_bidder = by_start_x(m)
     ids = post_tasks(live, m.shape[1])
+    t0 = time.monotonic()
     rnd = live.client.post("/api/auctioneer/round").json()
+    # every robot answered (a bid or an empty "no bid"), so the window closed early
+    assert time.monotonic() - t0 < WINDOW_S / 2
     assert {a["task"]: a["robot"] for a in rnd["awards"]} == expected(matrix, ids)
 
 
@@ -77,7 +83,7 @@ def test_bidding__robot_side_awards_equal_lookahead_auction(
     sqlite_url: str, live_factory: Any, controllers: list[Any], matrix: list[list[int]]
 ) -> None:
     m = np.asarray(matrix)
-    live = live_factory(sqlite_url, lookahead=m.shape[1], bid_window_s=0.5)
+    live = live_factory(sqlite_url, lookahead=m.shape[1], bid_window_s=WINDOW_S)
     live.fleet.run.paused = True
     for j in range(m.shape[0]):  # one at a time: registration order is the agent index
         c = Controller(RobotConfig(id=f"r{j}", server=live.command, ability=2, heartbeat_s=0.2))
@@ -94,7 +100,10 @@ def test_bidding__robot_side_awards_equal_lookahead_auction(
 
     wait_until(all_hear, 10, "every robot to hear the Task broker", every=0.1)
     ids = post_tasks(live, m.shape[1])
+    t0 = time.monotonic()
     rnd = live.client.post("/api/auctioneer/round").json()
+    # every robot answered (a bid or an empty "no bid"), so the window closed early
+    assert time.monotonic() - t0 < WINDOW_S / 2
     assert {a["task"]: a["robot"] for a in rnd["awards"]} == expected(matrix, ids)
     # Each Receiver sent one bid: its best (the look-ahead rule on board).
     bidders = [j for j in range(m.shape[0]) if m[j].max() > 0]
@@ -109,7 +118,7 @@ def test_bidding__mixed_fleet_on_board_and_server_bids_meet_in_one_award(
     sqlite_url: str, live_factory: Any, controllers: list[Any]
 ) -> None:
     m = np.asarray(TABLE1)[[3, 2, 1, 0]]  # r0, r1 bid on board; r2, r3 through the server
-    live = live_factory(sqlite_url, lookahead=m.shape[1], bid_window_s=0.5)
+    live = live_factory(sqlite_url, lookahead=m.shape[1], bid_window_s=WINDOW_S)
     live.fleet.run.paused = True
     for j in range(2):
         c = Controller(RobotConfig(id=f"r{j}", server=live.command, ability=2, heartbeat_s=0.2))

@@ -60,14 +60,15 @@ class Receiver:
     def on_announce(
         self, msg: protocol.Announce, position: tuple[int, int], held: int
     ) -> protocol.BidMsg | None:
-        """The one bid to send for this round, or ``None`` (ineligible, nothing servable)."""
+        """The one bid to send for this round (no entry: nothing servable), or ``None`` when the
+        robot is not eligible (it holds N + 1 tasks)."""
         if not msg.tasks or held >= msg.queue + 1:
             return None
         view = self.view(msg, position, held)
         kept = apply_lookahead_rule(mask_bids(view, self.bidder(view, self.rng)))[0]
         k = int(np.argmax(kept))
-        if kept[k] == 0:
-            return None
+        if kept[k] == 0:  # "no bid": said, so that the round need not wait out its window
+            return protocol.BidMsg(robot=self.robot_id, round=msg.round, bids=[])
         task = msg.tasks[k].id
         self.last = Outcome(msg.round, task, int(kept[k]))
         return protocol.BidMsg(
