@@ -201,7 +201,8 @@ def test_load_policy__runs_in_a_process_where_jax_cannot_be_imported(exported: P
     assert "completed" in done.stdout
 
 
-def test_fast_forward__bound_holds_on_random_networks() -> None:
+@pytest.mark.parametrize("tight", [True, False])
+def test_fast_forward__bound_holds_on_random_networks(tight: bool) -> None:
     rng = np.random.default_rng(5)
     for trial in range(20):
         widths = [15, int(rng.integers(1, 300)), int(rng.integers(1, 300)), 11][: 2 + trial % 3]
@@ -215,10 +216,11 @@ def test_fast_forward__bound_holds_on_random_networks() -> None:
         meta = {"architecture": "mlp", "layers": len(widths) - 1}
         obs = rng.uniform(-2, 2, (50, 3, 15)).astype(np.float32)
         exact = np.asarray(forward(meta, params, obs, np, split_numpy), dtype=np.float64)
-        q, err = fast_forward(meta, params, obs)
+        q, err = fast_forward(meta, params, obs, tight=tight)
         assert q.shape == err.shape == exact.shape
         assert np.all(np.abs(exact - q) <= err), trial
-        assert np.all(err < 1e-2 * (np.abs(exact).max() + scale))  # a bound, not a blanket
+        if tight:
+            assert np.all(err < 1e-2 * (np.abs(exact).max() + scale))  # a bound, not a blanket
 
 
 @pytest.mark.parametrize("decoding", ["slot", "joint"])

@@ -331,8 +331,11 @@ class Policy:
             return decode(np, self.q_values(obs), ok, self.decoding).astype(np.int64)
         q = np.zeros((*ok.shape, NUM_LEVELS))
         err = np.zeros_like(q)
-        q[ok], err[ok] = fast_forward(self.meta, self.params, obs[ok])
+        q[ok], err[ok] = fast_forward(self.meta, self.params, obs[ok], tight=False)
         redo = contenders(q, err, ok, self.decoding)
+        if redo.any():  # a tighter bound for the pairs the cheap one leaves open
+            q[redo], err[redo] = fast_forward(self.meta, self.params, obs[redo], tight=True)
+            redo = contenders(q, err, ok, self.decoding)
         if redo.any():  # float32 values are exact in the float64 array
             q[redo] = self.q_values(obs[redo])
         return decode(np, q, ok, self.decoding).astype(np.int64)
@@ -358,7 +361,7 @@ def _one_blas_thread() -> Any:
 
 
 def fast_forward(
-    meta: Mapping[str, Any], params: Mapping[str, Any], obs: Any
+    meta: Mapping[str, Any], params: Mapping[str, Any], obs: Any, tight: bool = True
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """An MLP's Q-values by float32 BLAS, and a bound on how far :func:`forward` can be.
 
@@ -370,25 +373,41 @@ def fast_forward(
     ``|x̂| <= |x̃| + e`` and ``c = (5n+1)·u`` the sum is at most
     ``c·|b| + (c·|x̃| + (1+c)·e)·|W|``: one more product per layer, by BLAS too (non-negative
     terms, inflated by 2 % for its own rounding). ReLU does not increase a difference.
+
+    With ``tight=False`` that product is bounded instead by each row's largest entry times
+    the column sums of ``|W|``: a looser bound at the cost of a few elementwise operations,
+    which settles most decisions; :meth:`Policy.bid_levels` asks for the tight one only where
+    it does not.
     """
     x = np.ascontiguousarray(obs, dtype=np.float32)
     lead = x.shape[:-1]
     x = x.reshape(-1, x.shape[-1])
-    e = np.zeros_like(x)
-    err = e
+    one = np.float32(1.0)
+    e: Any = np.float32(0.0)  # |x̂ - x̃|: (rows, n) when tight, else a (rows, 1) row maximum
+    ax = np.abs(x)  # |x̃| (after a ReLU, x̃ itself)
     layers = int(meta["layers"])
     for i in range(layers):
         w, b = params[f"W{i}"], params[f"b{i}"]
         c = np.float32((5 * w.shape[0] + 1) * _U32 * 1.02)
-        g = c * np.abs(x) + (np.float32(1.0) + c) * e
-        err = (c * np.abs(b) + g @ np.abs(w)) * np.float32(1.02)
-        x = x @ w + b
-        if i < layers - 1:
-            x = np.maximum(x, np.float32(0.0))
+        aw, ab = np.abs(w), np.abs(b)
+        last = i == layers - 1
+        if tight:
+            err = (c * ab + (c * ax + (one + c) * e) @ aw) * np.float32(1.02)
+        else:  # g @ |W| <= max(g) · colsum|W|, per row; a row maximum is all a layer passes on
+            g_max = c * ax.max(axis=1, keepdims=True) + (one + c) * e
+            col = aw.sum(axis=0) * np.float32(1.02)
+            err = (c * ab + g_max * col if last else c * ab.max() + g_max * col.max()) * 1.02
+            err = err.astype(np.float32)
+        x = x @ w
+        x += b
+        if not last:
+            np.maximum(x, np.float32(0.0), out=x)
+            ax = x
             e = err
     q = x.astype(np.float64)
     # float32 rounding of the bound itself: 2 % more, and a float32 ulp of q
-    bound = err.astype(np.float64) * 1.02 + np.abs(q) * 2.0**-22 + 1e-30
+    bound = np.broadcast_to(err, x.shape).astype(np.float64) * 1.02 + np.abs(q) * 2.0**-22
+    bound += 1e-30
     return q.reshape((*lead, q.shape[-1])), bound.reshape((*lead, q.shape[-1]))
 
 
