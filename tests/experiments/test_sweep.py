@@ -1,0 +1,289 @@
+"""``fleetbid sweep`` on the local backend: grid, run folders, results table, resume, bad input."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from fleetbid.cli import main
+from fleetbid.experiments import sweep
+from fleetbid.learn import dqn
+
+# 2 × 1 × 2 × 1 = 4 tiny runs; 4 episodes in chunks of 2 (so that a run can stop half way),
+# no validation: a few seconds per run
+TINY = ["--agents", "2,3", "--tasks", "6", "--lookahead", "1,2", "--queue", "1"]
+TINY += ["--episodes", "4", "--set", "chunk=2", "--set", "val_episodes=0", "--seeds", "0"]
+NAMES = [f"{a}A6T_K{k}_N1" for a in (2, 3) for k in (1, 2)]
+
+
+def _sweep(out: Path, *extra: str) -> int:
+    return main(["sweep", *TINY, "--out", str(out), *extra])
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sweep") / "s"
+    assert _sweep(out, "--workers", "2") == 0
+    return out
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _same_but_wall_time(a: pa.Table, b: pa.Table) -> bool:
+    """Equal tables, NaN equal to NaN, ignoring the wall times."""
+    if a.column_names != b.column_names or a.num_rows != b.num_rows:
+        return False
+    for col in a.column_names:
+        if col != "wall_time_s":
+            x, y = a.column(col).to_numpy(), b.column(col).to_numpy()
+            if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
+                return False
+    return True
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+def test_grid__report_grid_is_the_reports_120_runs() -> None:
+    runs = sweep.REPORT_GRID.runs()
+    assert len(runs) == 120 and len({r.name for r in runs}) == 120
+    assert runs[0].name == "4A20T_K1_N0" and runs[-1].name == "20A1000T_K20_N4"
+    plan = sweep.Plan(sweep.REPORT_GRID, "report", (0,), None, {}, Path("x"))
+    episodes = {spec.name: cfg.episodes for spec, cfg in plan.configs()}
+    assert episodes["4A20T_K5_N0"] == 1000 and episodes["10A1000T_K20_N4"] == 50
+    assert set(episodes.values()) == {1000, 50}
+
+
+def test_grid__file_and_list_flags(tmp_path: Path) -> None:
+    yml = tmp_path / "g.yaml"
+    yml.write_text("agents: [4, 10]\ntasks: 20\nlookahead: [1, 5]\n")
+    grid = sweep.make_grid(str(yml), {"queue": "0,2", "agents": None})
+    assert grid == sweep.Grid((4, 10), (20,), (1, 5), (0, 2))
+    assert [r.name for r in grid.runs()][:3] == ["4A20T_K1_N0", "4A20T_K1_N2", "4A20T_K5_N0"]
+    js = tmp_path / "g.json"
+    js.write_text(json.dumps({"queue": [3]}))
+    assert sweep.load_grid(str(js)) == sweep.Grid((4,), (20,), (5,), (3,))
+    assert sweep.make_grid("report", {"agents": "4", "tasks": "20"}).runs()[0].name == (
+        "4A20T_K1_N0"
+    )
+    assert len(sweep.make_grid("report", {"agents": "4"}).runs()) == 40
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_sweep__run_folders_and_sweep_json(swept: Path) -> None:
+    meta = json.loads((swept / "sweep.json").read_text())
+    assert meta["format"] == "fleetbid-sweep" and meta["version"] == 1
+    assert meta["grid"] == {"agents": [2, 3], "tasks": [6], "lookahead": [1, 2], "queue": [1]}
+    assert meta["preset"] == "report" and meta["seeds"] == [0] and meta["backend"] == "local"
+    assert meta["started"] and meta["finished"] and meta["fleetbid_version"]
+    assert [r["name"] for r in meta["runs"]] == NAMES
+    assert all(r["status"] == "done" and r["error"] is None for r in meta["runs"])
+    for name in NAMES:
+        run = swept / "runs" / name
+        for f in ("config.json", "checkpoint.npz", "policy.json", "policy.npz", "summary.json"):
+            assert (run / f).is_file(), (name, f)
+        for f in ("metrics.csv", "tasks.csv", "policy.json"):
+            assert (run / "seed_0" / f).is_file()
+        assert list((run / "seed_0").glob("events.out.tfevents.*"))
+        cfg = json.loads((run / "config.json").read_text())
+        a, rest = name.split("A", 1)
+        assert (cfg["agents"], cfg["tasks"], cfg["episodes"], cfg["chunk"]) == (int(a), 6, 4, 2)
+        assert name.endswith(f"K{cfg['lookahead']}_N{cfg['queue']}") and rest
+
+
+def test_sweep__results_table_is_every_run_seed_episode(swept: Path) -> None:
+    table = pq.read_table(swept / "results.parquet")
+    columns = ["run", "agents", "tasks", "lookahead", "queue", "preset", "seed"]
+    assert table.column_names == [*columns, *dqn.METRIC_COLUMNS]
+    assert table.num_rows == 4 * 1 * 4
+    data = table.to_pydict()
+    assert data["run"] == [n for n in NAMES for _ in range(4)]
+    assert data["episode"] == [0, 1, 2, 3] * 4
+    assert set(data["preset"]) == {"report"} and set(data["seed"]) == {0}
+    assert data["lookahead"][:8] == [1] * 4 + [2] * 4 and set(data["queue"]) == {1}
+    # the table holds exactly what each run's metrics.csv says
+    per_run = _rows(swept / "runs" / "3A6T_K2_N1" / "seed_0" / "metrics.csv")
+    i = NAMES.index("3A6T_K2_N1") * 4
+    for e, rec in enumerate(per_run):
+        for col in ("reward", "leadtime_mean", "epsilon", "env_steps", "completed"):
+            assert data[col][i + e] == pytest.approx(float(rec[col]), nan_ok=True), col
+    csv_rows = _rows(swept / "results.csv")
+    assert list(csv_rows[0]) == table.column_names and len(csv_rows) == 16
+    assert float(csv_rows[5]["reward"]) == data["reward"][5]
+
+
+def test_sweep__resume_skips_finished_continues_partial_reports_crash(
+    swept: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "s"
+    shutil.copytree(swept, out)
+    before = pq.read_table(swept / "results.parquet")
+    # a run stopped after its first chunk of 2 episodes (what Ctrl-C or a kill leaves)
+    partial = out / "runs" / "2A6T_K2_N1"
+    cfg = dqn.load_config(partial)
+    shutil.rmtree(partial)
+
+    def stop(report: dqn.ChunkReport) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        dqn.run_training(cfg, partial, on_chunk=stop, log=lambda _m: None)
+    assert len(_rows(partial / "seed_0" / "metrics.csv")) == 2
+    # a run that crashes: its folder cannot be created
+    broken = out / "runs" / "3A6T_K1_N1"
+    shutil.rmtree(broken)
+    broken.write_text("not a folder")
+    finished = [n for n in NAMES if n not in ("2A6T_K2_N1", "3A6T_K1_N1")]
+    mtimes = {n: (out / "runs" / n / "policy.npz").stat().st_mtime_ns for n in finished}
+
+    assert _sweep(out) == 1  # one run failed: internal failure, after all the others
+
+    meta = json.loads((out / "sweep.json").read_text())
+    runs = {r["name"]: r for r in meta["runs"]}
+    assert runs["2A6T_K2_N1"]["status"] == "done" and runs["2A6T_K2_N1"]["resumed_from"] == 2
+    assert runs["3A6T_K1_N1"]["status"] == "failed"
+    assert "3A6T_K1_N1" in runs["3A6T_K1_N1"]["error"]
+    assert {n for n, r in runs.items() if r["skipped"]} == set(finished)
+    for n, t in mtimes.items():  # finished runs were not trained again
+        assert (out / "runs" / n / "policy.npz").stat().st_mtime_ns == t
+    after = pq.read_table(out / "results.parquet")
+    assert after.num_rows == 12 and "3A6T_K1_N1" not in set(after.column("run").to_pylist())
+    # the resumed run continued exactly as the uninterrupted one
+    keep = [r != "3A6T_K1_N1" for r in before.column("run").to_pylist()]
+    assert _same_but_wall_time(after, before.filter(keep))
+
+
+def test_sweep__killed_sweep_continues_where_it_stopped(tmp_path: Path) -> None:
+    out = tmp_path / "k"
+    args = ["sweep", "--agents", "2", "--tasks", "6", "--lookahead", "2", "--episodes", "400"]
+    args += ["--set", "chunk=2", "--set", "val_episodes=0", "--out", str(out)]
+    metrics = out / "runs" / "2A6T_K2_N0" / "seed_0" / "metrics.csv"
+    exe = str(Path(sys.executable).with_name("fleetbid"))
+    proc = subprocess.Popen(
+        [exe, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if metrics.is_file() and len(_rows(metrics)) >= 4:
+                break
+            time.sleep(0.1)
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its worker processes
+        proc.wait()
+    assert json.loads((out / "sweep.json").read_text())["finished"] is None
+    assert main(args) == 0
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["runs"][0]["status"] == "done" and meta["runs"][0]["resumed_from"] >= 2
+    assert [int(r["episode"]) for r in _rows(metrics)] == list(range(400))
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def _dead_address() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"127.0.0.1:{s.getsockname()[1]}"  # closed when the block ends: nothing answers
+
+
+@pytest.mark.parametrize(
+    "grid_text, suffix, message",
+    [
+        ("agents: [4]\nrobots: [3]\n", ".yaml", "unknown grid key 'robots'"),
+        ("{}", ".json", "empty grid"),
+        ("agents: []\n", ".yml", "empty grid: agents has no values"),
+        ("agents: [4, x]\n", ".yaml", "agents: expected an integer"),
+        ("agents: [4\n", ".yaml", "not valid YAML"),
+    ],
+)
+def test_sweep__bad_grid_file_exits_2_naming_key_and_file(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    grid_text: str,
+    suffix: str,
+    message: str,
+) -> None:
+    grid = tmp_path / f"grid{suffix}"
+    grid.write_text(grid_text)
+    assert main(["sweep", "--grid", str(grid), "--out", str(tmp_path / "o")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and str(grid) in lines[0], lines
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--grid", "paper"], "--grid: expected 'report' or a .yaml/.json file"),
+        (["--grid", "missing.yaml"], "missing.yaml: no such file"),
+        (["--agents", ""], "--agents: empty grid"),
+        (["--lookahead", "1,a"], "--lookahead: expected a comma list"),
+        (["--agents", "0"], "run 0A20T_K5_N0: agents"),
+        (["--backend", "slurm"], "--backend: unknown backend 'slurm'"),
+        (["--set", "agents=3"], "--set: agents is set by the sweep's own flags"),
+        (["--preset", "best"], "--preset: unknown preset 'best'"),
+        (["--seeds", "x"], "--seeds"),
+    ],
+)
+def test_sweep__bad_flags_exit_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    assert main(["sweep", *argv, "--out", str(tmp_path / "o")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], lines
+
+
+def test_sweep__results_of_another_version_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "sweep.json").write_text(json.dumps({"format": "fleetbid-sweep", "version": 0}))
+    assert main(["sweep", "--out", str(out)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "version 0" in lines[0] and "version 1" in lines[0], lines
+
+
+def test_sweep__run_of_another_configuration_exit_2(
+    swept: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "s"
+    shutil.copytree(swept, out)
+    argv = ["sweep", *TINY, "--out", str(out), "--set", "gamma=0.9"]
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "another configuration: gamma=0.99 (now 0.9)" in lines[0], lines
+
+
+def test_sweep__ray_address_that_does_not_answer_exits_2_quickly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    address = _dead_address()
+    t0 = time.monotonic()
+    argv = ["sweep", "--backend", "ray", "--address", address, "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    assert time.monotonic() - t0 < 15
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and f"--address: no Ray cluster answers at {address}" in lines[0]
