@@ -42,6 +42,9 @@ test: $(STAMP) lint
 bench: $(STAMP)
 	$(PY) bench/bench_sim.py
 	$(PY) bench/bench_dispatch.py
+	command -v wrk >/dev/null || (apt-get update -q && apt-get install -y -q wrk) || true
+	$(PY) bench/bench_service.py
+	$(PY) bench/bench_train.py
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .mypy_cache .ruff_cache

@@ -491,6 +491,154 @@ def bound(
     out.print(table)
 
 
+# ----------------------------------------------------------------------------- sweep
+
+
+@app.command()
+def sweep(
+    grid: Annotated[
+        str | None,
+        typer.Option("--grid", help="report (the report's 120 runs) or a YAML/JSON grid file."),
+    ] = None,
+    agents: Annotated[
+        str | None, typer.Option("--agents", "-A", help="Comma list of A: 4,10.")
+    ] = None,
+    tasks: Annotated[
+        str | None, typer.Option("--tasks", "-M", help="Comma list of M: 20,1000.")
+    ] = None,
+    lookahead: Annotated[
+        str | None, typer.Option("--lookahead", "-K", help="Comma list of K: 1,5.")
+    ] = None,
+    queue: Annotated[
+        str | None, typer.Option("--queue", "-N", help="Comma list of N: 0,2.")
+    ] = None,
+    preset: Annotated[str, typer.Option("--preset", help="report or fleetbid.")] = "report",
+    seeds: Annotated[str, typer.Option("--seeds", help="Seeds of every run (vmap).")] = "0",
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", "-E", help="Episodes per run (default: preset's).")
+    ] = None,
+    overrides: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a config field, FIELD=VALUE.")
+    ] = None,
+    out_dir: Annotated[Path, typer.Option("--out", help="Sweep folder.")] = Path("runs/sweep"),
+    backend: Annotated[str, typer.Option("--backend", help="local or ray.")] = "local",
+    address: Annotated[str, typer.Option("--address", help="Ray: auto or HOST:PORT.")] = "auto",
+    workers: Annotated[int, typer.Option("--workers", help="Local worker processes.")] = 2,
+    max_retries: Annotated[
+        int, typer.Option("--max-retries", help="Retries of a run whose worker dies.")
+    ] = 2,
+    device: Annotated[str, typer.Option("--device", help="cpu, gpu or auto.")] = "cpu",
+    as_json: JsonFlag = False,
+) -> None:
+    """Train a grid of runs (SPEC §7), resumably, into DIR/runs/ and DIR/results.parquet."""
+    from fleetbid.experiments import sweep as sw
+
+    lists = {"agents": agents, "tasks": tasks, "lookahead": lookahead, "queue": queue}
+    result = sw.command(
+        grid=grid,
+        lists=lists,
+        preset=preset,
+        seeds=seeds,
+        episodes=episodes,
+        overrides=overrides or [],
+        out=out_dir,
+        backend=backend,
+        address=address,
+        workers=workers,
+        max_retries=max_retries,
+        device=device,
+        console=err,
+    )
+    failed = [r for r in result["runs"] if r["status"] != "done"]
+    summary = {
+        "sweep": str(out_dir),
+        "runs": len(result["runs"]),
+        "done": len(result["runs"]) - len(failed),
+        "skipped": sum(bool(r["skipped"]) for r in result["runs"]),
+        "failed": [{"run": r["name"], "error": r["error"]} for r in failed],
+        "results": str(out_dir / sw.RESULTS_PARQUET),
+        "rows": result["results"]["rows"],
+    }
+    if as_json:
+        _print_json(summary)
+    else:
+        out.print(
+            f"{summary['done']}/{summary['runs']} runs done ({summary['skipped']} skipped), "
+            f"{len(failed)} failed; {summary['rows']} rows in {summary['results']} and .csv"
+        )
+    if failed:
+        err.print(f"fleetbid sweep: {len(failed)} runs failed (see {out_dir / sw.SWEEP_FILE})")
+        raise typer.Exit(1)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+@app.command()
+def report(
+    runs_dir: Annotated[Path, typer.Argument(help="A fleetbid sweep folder (RUNS_DIR).")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Report folder (default RUNS_DIR/report).")
+    ] = None,
+    alpha: Annotated[
+        float, typer.Option("--alpha", help="EMA smoothing factor α in (0, 1] (report Eq. 13).")
+    ] = 0.05,
+    compare: Annotated[
+        bool,
+        typer.Option(
+            "--compare/--no-compare",
+            help="Evaluate each run's policy against every dispatcher on held-out episodes.",
+        ),
+    ] = True,
+    eval_episodes: Annotated[
+        int, typer.Option("--eval-episodes", help="Held-out episodes per dispatcher and run.")
+    ] = 20,
+    eval_seed: Annotated[
+        int, typer.Option("--eval-seed", help="Held-out seed (not a training seed).")
+    ] = 1000,
+    bound_episodes: Annotated[
+        int, typer.Option("--bound-episodes", help="Offline reference on the first B (0 = off).")
+    ] = 2,
+    compare_runs: Annotated[
+        str | None,
+        typer.Option("--compare-runs", help="Compare only these runs (comma list, * patterns)."),
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Figures (PNG, SVG), Table 11 and the held-out comparison of a sweep, and an index.html."""
+    from fleetbid.experiments.report import ReportOptions, write_report
+
+    opts = ReportOptions(
+        alpha=alpha,
+        compare=compare,
+        eval_episodes=eval_episodes,
+        eval_seed=eval_seed,
+        bound_episodes=bound_episodes,
+        compare_runs=compare_runs,
+    )
+    err.print(f"fleetbid report: {runs_dir} alpha={alpha} compare={compare}", highlight=False)
+    with _progress() as progress:
+        bar = progress.add_task("report", total=None)
+        manifest = write_report(
+            runs_dir,
+            out_dir,
+            opts,
+            log=lambda m: err.print(m, highlight=False),
+            on_phase=lambda name, total: progress.reset(bar, total=total, description=name),
+            on_advance=lambda: progress.advance(bar),
+        )
+    if as_json:
+        _print_json(manifest)
+        return
+    folder = out_dir if out_dir is not None else runs_dir / "report"
+    files = sum(len(f["files"]) for f in manifest["figures"])
+    out.print(
+        f"{len(manifest['runs'])} runs, seeds {','.join(map(str, manifest['seeds']))}: "
+        f"{files} figure files, tables {', '.join(manifest['tables'])}; "
+        f"open {folder / 'index.html'}"
+    )
+
+
 # ----------------------------------------------------------------------------- render
 
 
@@ -623,6 +771,36 @@ VdaStateTimeout = Annotated[
 VdaAbility = Annotated[
     int, typer.Option("--vda5050-ability", help="Ability level of VDA 5050 vehicles (0-2).")
 ]
+MqttCa = Annotated[
+    Path | None,
+    typer.Option("--mqtt-ca", help="CA certificate(s) of the MQTT broker's TLS (default: system)."),
+]
+AuthMode = Annotated[
+    str,
+    typer.Option("--auth", help="off (default, loopback only) or tokens (fleetbid token create)."),
+]
+Insecure = Annotated[
+    bool, typer.Option("--insecure", help="Allow a non-loopback --host with --auth off.")
+]
+SslKeyfile = Annotated[
+    Path | None, typer.Option("--ssl-keyfile", help="TLS private key: serve the API over HTTPS.")
+]
+SslCertfile = Annotated[
+    Path | None, typer.Option("--ssl-certfile", help="TLS certificate chain of the API.")
+]
+TaskRate = Annotated[
+    float,
+    typer.Option("--task-rate", help="Task creations per second per token/client (0 = no limit)."),
+]
+TaskBurst = Annotated[int, typer.Option("--task-burst", help="Burst of --task-rate.")]
+ConfigFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--config",
+        envvar="FLEETBID_CONFIG",
+        help="Settings file of FLEETBID_NAME=value lines (secrets: FLEETBID_TOKEN_PEPPER, …).",
+    ),
+]
 
 SETTINGS_FLAGS = {
     "db": "--db",
@@ -645,6 +823,14 @@ SETTINGS_FLAGS = {
     "vda5050_interface": "--vda5050-interface",
     "vda5050_state_timeout_s": "--vda5050-state-timeout",
     "vda5050_ability": "--vda5050-ability",
+    "mqtt_ca": "--mqtt-ca",
+    "auth": "--auth",
+    "insecure": "--insecure",
+    "ssl_keyfile": "--ssl-keyfile",
+    "ssl_certfile": "--ssl-certfile",
+    "task_rate": "--task-rate",
+    "task_burst": "--task-burst",
+    "token_pepper": "FLEETBID_TOKEN_PEPPER",
 }
 
 
@@ -674,6 +860,14 @@ SERVER_OPTIONS = {
     "vda5050_interface": "vda5050_interface",
     "vda5050_state_timeout": "vda5050_state_timeout_s",
     "vda5050_ability": "vda5050_ability",
+    "mqtt_ca": "mqtt_ca",
+    "auth": "auth",
+    "insecure": "insecure",
+    "ssl_keyfile": "ssl_keyfile",
+    "ssl_certfile": "ssl_certfile",
+    "task_rate": "task_rate",
+    "task_burst": "task_burst",
+    "config": "_env_file",  # pydantic-settings' dotenv file: below the environment
 }
 
 
@@ -688,6 +882,9 @@ def _settings(**values: Any) -> Any:
     from fleetbid.service.settings import Settings
 
     values = {k: v for k, v in values.items() if v is not None}
+    config = values.get("_env_file")
+    if config is not None and not Path(config).is_file():
+        raise ConfigError("--config", f"no such file {str(config)!r}")
     try:
         return Settings(**values)
     except ValidationError as exc:
@@ -725,6 +922,14 @@ def serve(
     vda5050_interface: VdaInterface = "uagv",
     vda5050_state_timeout: VdaStateTimeout = 35.0,
     vda5050_ability: VdaAbility = 0,
+    mqtt_ca: MqttCa = None,
+    auth: AuthMode = "off",
+    insecure: Insecure = False,
+    ssl_keyfile: SslKeyfile = None,
+    ssl_certfile: SslCertfile = None,
+    task_rate: TaskRate = 0.0,
+    task_burst: TaskBurst = 20,
+    config: ConfigFile = None,
 ) -> None:
     """Run the fleet-manager server: REST API, auctioneer, ZeroMQ brokers, database."""
     from fleetbid.service.fleet import Fleet
@@ -739,13 +944,148 @@ def serve(
         from fleetbid.service.vda5050.master import parse_mqtt_url
 
         parse_mqtt_url(settings.mqtt)  # and a bad --mqtt
+    web = f"{'https' if settings.ssl_certfile else 'http'}://{host}:{port}"
     err.print(
-        f"fleetbid serve: dashboard http://{host}:{port}/  API http://{host}:{port}/api "
+        f"fleetbid serve: dashboard {web}/  API {web}/api "
         "(OpenAPI /docs), "
-        f"command broker tcp://{host}:{command_port}, K={lookahead} N={queue}",
+        f"command broker tcp://{host}:{command_port}, K={lookahead} N={queue}, "
+        f"auth {settings.auth}",
         highlight=False,
     )
     run_server(settings)
+
+
+token_app = typer.Typer(
+    help="API and robot tokens (--auth tokens): create (printed once), list, revoke.",
+    no_args_is_help=True,
+)
+app.add_typer(token_app, name="token")
+
+
+def _token_db(db: str | None, config: Path | None) -> Any:
+    """Settings (database, pepper) and a migrated engine for the token commands."""
+    from fleetbid.service.db.session import make_engine, normalize_url, upgrade
+
+    settings = _settings(db=db, _env_file=config)
+    normalize_url(settings.db)
+    engine = make_engine(settings.db)
+    try:
+        upgrade(engine)
+    except Exception as exc:
+        engine.dispose()
+        raise ConfigError("--db", f"cannot use the database ({str(exc).splitlines()[0]})") from None
+    return settings, engine
+
+
+@token_app.command("create")
+def token_create(
+    role: Annotated[str, typer.Option("--role", help="viewer, operator, admin or robot.")],
+    name: Annotated[str, typer.Option("--name", help="A label (default: the role).")] = "",
+    robot_id: Annotated[
+        str | None, typer.Option("--robot", help="The robot id of a robot token.")
+    ] = None,
+    db: DbUrl = None,
+    config: ConfigFile = None,
+) -> None:
+    """Issue a token and print it (only now: the database keeps its hash)."""
+    import time
+
+    from sqlalchemy.orm import Session
+
+    from fleetbid.service.auth import create_token
+    from fleetbid.service.settings import secret
+
+    settings, engine = _token_db(db, config)
+    try:
+        with Session(engine) as s:
+            try:
+                row, token = create_token(
+                    s, role, name, robot_id, secret(settings.token_pepper), time.time()
+                )
+            except ValueError as exc:
+                field, _, msg = str(exc).partition(": ")
+                raise ConfigError(f"--{field}", msg) from None
+            s.commit()
+            err.print(
+                f"fleetbid token: created token {row.id} ({row.role}"
+                + (f" of robot {row.robot_id}" if row.robot_id else "")
+                + "); it is shown only this once:",
+                highlight=False,
+            )
+    finally:
+        engine.dispose()
+    sys.stdout.write(token + "\n")
+
+
+@token_app.command("list")
+def token_list(db: DbUrl = None, config: ConfigFile = None, as_json: JsonFlag = False) -> None:
+    """The tokens: id, name, role, robot, first characters, created, revoked."""
+    from datetime import UTC, datetime
+
+    from sqlalchemy.orm import Session
+
+    from fleetbid.service.auth import list_tokens
+
+    def iso(ts: float | None) -> str | None:
+        return None if ts is None else datetime.fromtimestamp(ts, tz=UTC).isoformat()
+
+    _, engine = _token_db(db, config)
+    try:
+        with Session(engine) as s:
+            rows = [
+                {
+                    "id": r.id,
+                    "name": r.name,
+                    "role": r.role,
+                    "robot": r.robot_id,
+                    "hint": r.hint + "…",
+                    "created": iso(r.created_at),
+                    "revoked": iso(r.revoked_at),
+                }
+                for r in list_tokens(s)
+            ]
+    finally:
+        engine.dispose()
+    if as_json:
+        _print_json({"tokens": rows})
+        return
+    table = Table(title="tokens")
+    for col in ("id", "name", "role", "robot", "hint", "created", "revoked"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(
+            *[str(r[c] or "") for c in ("id", "name", "role", "robot", "hint")],
+            str(r["created"]),
+            str(r["revoked"] or ""),
+        )
+    out.print(table)
+
+
+@token_app.command("revoke")
+def token_revoke(
+    token_id: Annotated[int, typer.Argument(help="The token's id (fleetbid token list).")],
+    db: DbUrl = None,
+    config: ConfigFile = None,
+) -> None:
+    """Revoke a token: the API refuses it at once, the brokers within 5 s."""
+    import time
+
+    from sqlalchemy.orm import Session
+
+    from fleetbid.service.auth import revoke_token
+
+    if not 1 <= token_id < 2**31:
+        raise ConfigError("TOKEN_ID", f"no token {token_id}")
+    _, engine = _token_db(db, config)
+    try:
+        with Session(engine) as s:
+            row = revoke_token(s, token_id, time.time())
+            if row is None:
+                raise ConfigError("TOKEN_ID", f"no token {token_id}")
+            s.commit()
+            err.print(f"fleetbid token: revoked token {row.id} ({row.name})", highlight=False)
+    finally:
+        engine.dispose()
 
 
 @app.command()
@@ -771,9 +1111,27 @@ def robot(
     cell_size: Annotated[float, typer.Option("--cell-size", help="Cell size [m].")] = 1.0,
     heartbeat: Annotated[float, typer.Option("--heartbeat", help="Heartbeat period [s].")] = 1.0,
     seed: Seed = 0,
+    token_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--token-file",
+            help="File holding the robot's token (else env FLEETBID_ROBOT_TOKEN); --auth tokens.",
+        ),
+    ] = None,
 ) -> None:
     """Run one robot agent: Controller, Receiver, Bid Generator and Driver."""
+    import os
+
     from fleetbid.robot.controller import RobotConfig, run_robot
+
+    token = os.environ.get("FLEETBID_ROBOT_TOKEN") or None
+    if token_file is not None:
+        try:
+            token = token_file.read_text().strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError("--token-file", f"cannot read {token_file} ({exc})") from None
+        if not token:
+            raise ConfigError("--token-file", f"{token_file} is empty")
 
     try:
         px, py = (float(v) for v in position.split(","))
@@ -793,6 +1151,7 @@ def robot(
         cell_size=cell_size,
         heartbeat_s=heartbeat,
         seed=seed,
+        token=token,
     )
     from fleetbid.robot.bid_generator import load_bidder
 
@@ -839,6 +1198,14 @@ def demo(
     vda5050_interface: VdaInterface = "uagv",
     vda5050_state_timeout: VdaStateTimeout = 35.0,
     vda5050_ability: VdaAbility = 0,
+    mqtt_ca: MqttCa = None,
+    auth: AuthMode = "off",
+    insecure: Insecure = False,
+    ssl_keyfile: SslKeyfile = None,
+    ssl_certfile: SslCertfile = None,
+    task_rate: TaskRate = 0.0,
+    task_burst: TaskBurst = 20,
+    config: ConfigFile = None,
 ) -> None:
     """Server on SQLite + N robot agents + a SPEC §2 task generator, with a live metrics line."""
     import tempfile
@@ -951,6 +1318,44 @@ def vda5050_sim(
 # ----------------------------------------------------------------------------- entry point
 
 
+@app.command()
+def loadtest(
+    url: Annotated[str, typer.Option("--url", help="The server's REST API.")] = (
+        "http://127.0.0.1:8000"
+    ),
+    server: Annotated[
+        str | None, typer.Option("--server", help="Command broker (default: from /api/health).")
+    ] = None,
+    robots: Annotated[int, typer.Option("--robots", help="Simulated robots (one process).")] = 100,
+    rate: Annotated[float, typer.Option("--tasks-per-second", help="Tasks posted per s.")] = 10.0,
+    duration: Annotated[float, typer.Option("--duration", help="Seconds of load.")] = 30.0,
+    hz: Annotated[float, typer.Option("--hz", help="State reports per robot per s.")] = 1.0,
+    cell_s: Annotated[float, typer.Option("--cell-seconds", help="Simulated s per cell.")] = 0.25,
+    bidders: Annotated[str, typer.Option("--bidders", help="robot (on board) or server.")] = (
+        "robot"
+    ),
+    drain: Annotated[float, typer.Option("--drain", help="Seconds to finish held tasks.")] = 60.0,
+    db: Annotated[
+        str | None, typer.Option("--db", help="The server's database: check the invariants.")
+    ] = None,
+    token: Annotated[str | None, typer.Option("--token", help="API token, if needed.")] = None,
+    seed: Seed = 0,
+    as_json: JsonFlag = False,
+) -> None:
+    """Drive a running server with N simulated robots and a task stream; report the figures."""
+    from fleetbid.service.loadtest import LoadConfig, render, run
+
+    cfg = LoadConfig(
+        url, server, robots, rate, duration, hz, cell_s, bidders, drain, db, token, seed
+    )
+    result = run(cfg, log=lambda line: err.print(line, highlight=False))
+    out.print(render(result))
+    if as_json:
+        _print_json(result)
+    if not result["ok"]:
+        raise typer.Exit(1)
+
+
 def _is_usage_error(exc: BaseException) -> bool:
     # Click's UsageError (Typer < 0.20) or Typer's vendored one, without a private import.
     return any(c.__name__ == "UsageError" for c in type(exc).__mro__)
@@ -964,6 +1369,8 @@ def main(argv: list[str] | None = None) -> int:
         if result == 130:  # Typer turns Ctrl-C into Exit(130) and returns its code here
             sys.stderr.write("fleetbid: interrupted\n")
             return 130
+        if isinstance(result, int) and not isinstance(result, bool) and result:
+            return result  # a command's typer.Exit(code), returned here in this mode
     except typer.Exit as exc:
         return int(exc.exit_code)
     except (typer.Abort, KeyboardInterrupt):

@@ -187,7 +187,7 @@ def test_api__robot_removed_at_run_time_requeues_what_it_has_not_picked_up(live:
 def test_api__health_names_database_and_brokers(live: Live) -> None:
     h = live.client.get("/api/health").json()
     assert h["status"] == "ok"
-    assert h["database"]["ok"] and h["database"]["revision"] == "0001"
+    assert h["database"]["ok"] and h["database"]["revision"] == "0002"
     assert h["brokers"]["running"] and h["brokers"]["command"].startswith("tcp://127.0.0.1:")
     assert live.client.get("/openapi.json").json()["paths"]["/api/tasks"]["post"]
 

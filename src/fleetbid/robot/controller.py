@@ -19,7 +19,7 @@ import logging
 import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import zmq
@@ -56,6 +56,7 @@ class RobotConfig:
     seed: int = 0
     parent_pid: int | None = None  # stop when this process is gone (agents a demo started)
     log_level: str = "INFO"
+    token: str | None = field(default=None, repr=False)  # the robot's token (--auth tokens)
 
     def __post_init__(self) -> None:
         if not self.id or len(self.id) > 64:
@@ -139,12 +140,18 @@ class Controller:
         self._ctx = None
         self._endpoints = None
 
+    def _signed(self, msg: protocol.BaseModel) -> bytes:
+        """The message with the robot's token, when it has one (every robot → server one)."""
+        if self.cfg.token:
+            msg = msg.model_copy(update={"token": self.cfg.token})
+        return protocol.encode(msg)
+
     def _send(self, msg: protocol.BaseModel) -> None:
         if self._cmd is None:
             return
         # Not connected: dropped; heartbeats and unacknowledged reports are sent again.
         with contextlib.suppress(zmq.Again):
-            self._cmd.send(protocol.encode(msg), zmq.NOBLOCK)
+            self._cmd.send(self._signed(msg), zmq.NOBLOCK)
 
     # ------------------------------------------------------------------ messages
 
@@ -178,6 +185,12 @@ class Controller:
         for update in list(self.unacked.values()):
             self._send(update)
 
+    def _not_done(self, tasks: list[protocol.TaskInfo]) -> list[protocol.TaskInfo]:
+        """The server's list without the tasks this robot has completed but whose report the
+        server has not stored yet (it resends it): a sync raced by a report that was lost, e.g.
+        in a database outage, would have the robot drive a finished task again (issue 8)."""
+        return [t for t in tasks if (t.id, "completed") not in self.unacked]
+
     def _on_command(self, frame: bytes) -> None:
         try:
             msg = protocol.parse_server_message(frame)
@@ -188,7 +201,7 @@ class Controller:
             self.registered = True
             self.heartbeat_s = min(self.cfg.heartbeat_s, msg.heartbeat_s)
             self._connect_brokers(msg.task_endpoint, msg.bidding_endpoint)
-            self.driver.sync(list(msg.tasks))
+            self.driver.sync(self._not_done(msg.tasks))
             if msg.paused:
                 self.driver.pause()
             else:
@@ -203,7 +216,7 @@ class Controller:
             log.info("%s: drop %s (%s)", self.cfg.id, msg.task, msg.reason)
             self.driver.cancel(msg.task)
         elif isinstance(msg, protocol.Sync):
-            self.driver.sync(list(msg.tasks))
+            self.driver.sync(self._not_done(msg.tasks))
             if msg.paused:
                 self.driver.pause()
         elif isinstance(msg, protocol.Pause):
@@ -235,7 +248,7 @@ class Controller:
             )
             if bid is not None and self._push is not None:
                 with contextlib.suppress(zmq.Again):
-                    self._push.send(protocol.encode(bid), zmq.NOBLOCK)
+                    self._push.send(self._signed(bid), zmq.NOBLOCK)
         elif isinstance(msg, protocol.Result):
             self.receiver.on_result(msg)
 

@@ -14,7 +14,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from fleetbid import __version__
-from fleetbid.service.api.routes import robots, system, tasks
+from fleetbid.service import db_health
+from fleetbid.service.api.routes import robots, system, tasks, tokens
+from fleetbid.service.auth import TokenBucket
 from fleetbid.service.dashboard import live, pages
 from fleetbid.service.errors import Invalid, ServiceError
 from fleetbid.service.fleet import Fleet
@@ -44,6 +46,8 @@ def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
     )
     app.state.fleet = fleet
     app.state.live = live.LiveFeed(fleet)
+    st = fleet.settings  # the rate limit on task creation (service/auth.py)
+    app.state.task_bucket = TokenBucket(st.task_rate, st.task_burst) if st.task_rate else None
 
     @app.exception_handler(ServiceError)
     async def service_error(_request: Request, exc: ServiceError) -> JSONResponse:
@@ -60,7 +64,8 @@ def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
         ]
         return JSONResponse(status_code=422, content={"detail": detail})
 
-    for module in (tasks, robots, system, live):
+    db_health.install(app)  # a database outage: 503 + Retry-After (issue 8)
+    for module in (tasks, robots, system, live, tokens):
         app.include_router(module.router, prefix="/api")
     if fleet.settings.mqtt:  # VDA 5050 master control (docs/vda5050.md)
         from fleetbid.service.vda5050.routes import router as vda5050_router

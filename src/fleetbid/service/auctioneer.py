@@ -6,8 +6,9 @@ A round:
    robots (online, not paused, holding fewer than N + 1 tasks), in registration order — the
    agent index that breaks ties;
 2. if some of them bid on board, announces the look-ahead set on the Task broker and waits
-   ``bid_window_s`` for their bids on the Bidding broker; robots that cannot bid get bids from
-   the server-side bidder (any SPEC §5 dispatcher, or an exported policy);
+   for their bids on the Bidding broker until all have bid, at most ``bid_window_s``; robots
+   that cannot bid get bids from the server-side bidder (any SPEC §5 dispatcher, or an
+   exported policy);
 3. runs :func:`fleetbid.core.dispatch_round` — the mask and the one award rule of
    :func:`fleetbid.core.lookahead_auction` — and stores the round, the bids that counted (each
    robot's kept bid under the look-ahead rule) and the awards; winners are told on the
@@ -36,6 +37,7 @@ from fleetbid.core.dispatchers import DISPATCHERS, dispatch_round, mask_bids
 from fleetbid.core.types import AuctionView
 from fleetbid.service import protocol
 from fleetbid.service.db.models import AMR, BUSY, HELD_STATES, IDLE, QUEUED, AuctionRound, Bid, Task
+from fleetbid.service.db_health import is_unavailable, outage_log
 from fleetbid.service.robots import sweep_offline
 from fleetbid.service.schemas import AuctioneerPublic, AwardPublic, RoundMatrix, RoundPublic
 from fleetbid.service.tasks import award_many, iso, task_info
@@ -51,6 +53,8 @@ class OpenRound:
     id: int
     tasks: list[str]
     bids: dict[str, list[protocol.BidEntry]] = field(default_factory=dict)
+    expected: frozenset[str] = frozenset()  # the on-board bidders of the round
+    complete: threading.Event = field(default_factory=threading.Event)  # all of them have bid
 
 
 @dataclass
@@ -229,8 +233,12 @@ class Auctioneer:
                     log.warning("robots offline (heartbeat timeout): %s", ", ".join(gone))
                 if not self.fleet.run.paused:
                     self.run_round()
-            except Exception:
-                log.exception("auctioneer: round failed")
+            except Exception as exc:
+                if is_unavailable(exc):  # a database outage: one line, not a traceback a tick
+                    self.fleet.db_failed_at = time.time()
+                    outage_log.warn("the auctioneer", exc)
+                else:
+                    log.exception("auctioneer: round failed")
             # in slices, so that a tick changed at run time (PATCH /api/auctioneer) applies at
             # once rather than after the old one, which may be an hour (issue 8)
             while not self._stop.is_set():
@@ -248,6 +256,8 @@ class Auctioneer:
                 self.late_bids += 1
                 return False
             self._open.bids[msg.robot] = list(msg.bids)
+            if self._open.expected <= self._open.bids.keys():
+                self._open.complete.set()  # every on-board bidder has bid: close the window
             return True
 
     # ------------------------------------------------------------------ a round
@@ -272,8 +282,10 @@ class Auctioneer:
                         for t in s.scalars(select(Task).where(Task.id.in_(state.task_ids)))
                     ]
                     infos.sort(key=lambda i: state.task_ids.index(i.id))
+                    pairs = zip(state.robot_ids, state.bidder, strict=True)
+                    expected = frozenset(r for r, b in pairs if b == "robot")
                     with self._bid_lock:
-                        self._open = OpenRound(round_id, state.task_ids)
+                        self._open = OpenRound(round_id, state.task_ids, expected=expected)
                     fleet.brokers.publish(
                         protocol.Announce(
                             round=round_id,
@@ -285,8 +297,8 @@ class Auctioneer:
                             tasks=infos,
                         )
                     )
-            if self._open is not None:
-                self._stop.wait(window)
+            if self._open is not None:  # until every on-board bidder has bid, at most the window
+                self._open.complete.wait(window)
         with self._bid_lock:
             received = self._open.bids if self._open is not None else {}
             self._open = None

@@ -10,7 +10,8 @@ sends what other threads queued with :meth:`Brokers.send` and :meth:`Brokers.pub
 
 A message that is not JSON, has another protocol version or does not fit the schema of
 :mod:`fleetbid.service.protocol` is dropped, logged and counted (``/api/health``); the server
-keeps serving.
+keeps serving. With ``--auth tokens`` so is a message whose ``token`` is not the robot's own
+(reason ``auth``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import zmq
 from pydantic import BaseModel
 
 from fleetbid.service import protocol
+from fleetbid.service.db_health import is_unavailable, outage_log
 from fleetbid.service.errors import Invalid, ServiceError
 from fleetbid.service.robots import HeartbeatBuffer, Report, flush_heartbeats
 from fleetbid.service.tasks import log_event
@@ -141,7 +143,11 @@ class Brokers:
                     next_flush = time.monotonic() + flush_every
                     flush_heartbeats(self.fleet, self.heartbeats)
                 self._drain(cmd, pub)
-            except Exception:  # keep serving whatever one message did
+            except Exception as exc:  # keep serving whatever one message did
+                if is_unavailable(exc):  # a database outage: the robots resend (issue 8)
+                    self.fleet.db_failed_at = time.time()
+                    outage_log.warn("the brokers", exc)
+                    continue
                 log.exception("brokers: error while handling messages")
                 self.rejected_by_reason["handler_error"] += 1
 
@@ -185,6 +191,8 @@ class Brokers:
         if not isinstance(msg, protocol.BidMsg):
             self._reject("invalid", f"{msg.type} on the bidding socket", msg.robot)
             return
+        if not self._authentic(msg):
+            return
         self.fleet.auctioneer.receive_bid(msg)
 
     def _on_command(self, frames: list[bytes]) -> None:
@@ -199,6 +207,8 @@ class Brokers:
         except protocol.BadMessage as exc:
             self._reject(exc.reason, exc.detail, sender)
             return
+        if not self._authentic(msg):
+            return
         if isinstance(msg, protocol.BidMsg):
             self.fleet.auctioneer.receive_bid(msg)
             return
@@ -209,6 +219,22 @@ class Brokers:
             self._handle(ident, msg)
         except ServiceError as exc:  # e.g. deregister of an unknown robot, an off-grid register
             self._reject("invalid", exc.message, sender)
+
+    def _authentic(
+        self,
+        msg: protocol.Register
+        | protocol.Heartbeat
+        | protocol.TaskUpdate
+        | protocol.Deregister
+        | protocol.BidMsg,
+    ) -> bool:
+        """With ``--auth tokens``: is ``msg.token`` the token of the robot it claims to be?
+        If not, the message is dropped and counted as ``auth`` (the token is never logged)."""
+        if self.fleet.auth.robot_ok(msg.robot, msg.token):
+            return True
+        why = "no robot token" if not msg.token else "a token that is not this robot's"
+        self._reject("auth", f"{msg.type} for {msg.robot!r} with {why}", msg.robot)
+        return False
 
     def _reply(self, ident: bytes, msg: BaseModel) -> None:
         self._outbox.put((ident, protocol.encode(msg)))

@@ -20,7 +20,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from fleetbid.robot.controller import RobotConfig, run_robot
-from fleetbid.service.settings import Settings
+from fleetbid.service.settings import Settings, secret
 from fleetbid.sim.generator import generate
 from fleetbid.sim.types import ConfigError, EnvConfig
 
@@ -29,10 +29,14 @@ log = logging.getLogger("fleetbid.demo")
 BATCH = 2000  # tasks drawn per generator episode
 
 
-def _http(method: str, url: str, body: dict[str, Any] | None = None) -> Any:
+def _http(
+    method: str, url: str, body: dict[str, Any] | None = None, token: str | None = None
+) -> Any:
     data = None if body is None else json.dumps(body).encode()
     req = urllib.request.Request(url, data=data, method=method)
     req.add_header("Content-Type", "application/json")
+    if token:
+        req.add_header("Authorization", f"Bearer {token}")
     with urllib.request.urlopen(req, timeout=10) as resp:
         raw = resp.read()
     return json.loads(raw) if raw else None
@@ -88,6 +92,8 @@ class Demo:
         self.procs: list[multiprocessing.process.BaseProcess] = []
         self.posted = 0
         self.per_minute = per_minute
+        self.token: str | None = None  # --auth tokens: the generator's operator token
+        self.robot_tokens: dict[str, str] = {}
 
     @property
     def api(self) -> str:
@@ -108,6 +114,7 @@ class Demo:
                 seed=self.seed + j,
                 parent_pid=os.getpid(),
                 log_level="WARNING",
+                token=self.robot_tokens.get(f"amr-{j + 1}"),
             )
             proc = ctx.Process(target=run_robot, args=(cfg,), name=cfg.id, daemon=False)
             proc.start()
@@ -121,7 +128,7 @@ class Demo:
             serial="vda",
             mqtt=settings.mqtt or "mqtt://127.0.0.1:1883",
             user=settings.mqtt_user,
-            password=settings.mqtt_password,
+            password=secret(settings.mqtt_password),
             tls=settings.mqtt_tls,
             interface=settings.vda5050_interface,
             map=settings.map,
@@ -140,6 +147,18 @@ class Demo:
             flush=True,
         )
 
+    def issue_tokens(self, fleet: Any) -> None:
+        """``--auth tokens``: an operator token for the generator and the dashboard, and a
+        robot token for each agent (stored hashed, as ``fleetbid token create`` does)."""
+        from fleetbid.service.auth import OPERATOR, ROBOT, create_token
+
+        with fleet.writing() as s:
+            _, self.token = create_token(s, OPERATOR, "demo", None, fleet.auth.pepper, time.time())
+            for j in range(self.robots):
+                rid = f"amr-{j + 1}"
+                _, tok = create_token(s, ROBOT, rid, rid, fleet.auth.pepper, time.time())
+                self.robot_tokens[rid] = tok
+
     def stop_robots(self) -> None:
         for p in self.procs:
             if p.is_alive() and p.pid is not None:
@@ -154,7 +173,7 @@ class Demo:
     def _wait_for_robots(self) -> bool:
         while not self.stop.is_set():
             try:
-                if len(_http("GET", f"{self.api}/api/robots")) >= self.robots:
+                if len(_http("GET", f"{self.api}/api/robots", token=self.token)) >= self.robots:
                     return True
             except (urllib.error.URLError, OSError):
                 pass
@@ -171,7 +190,7 @@ class Demo:
             slack = body.pop("slack_s")
             body["deadline"] = datetime.fromtimestamp(time.time() + slack, tz=UTC).isoformat()
             try:
-                _http("POST", f"{self.api}/api/tasks", body)
+                _http("POST", f"{self.api}/api/tasks", body, self.token)
                 self.posted += 1
             except (urllib.error.URLError, OSError) as exc:
                 if self.stop.wait(0.5):
@@ -182,7 +201,7 @@ class Demo:
         tty = sys.stdout.isatty()
         while not self.stop.wait(2.0):
             try:
-                m = _http("GET", f"{self.api}/api/metrics")
+                m = _http("GET", f"{self.api}/api/metrics", token=self.token)
             except (urllib.error.URLError, OSError):
                 continue
             sys.stdout.write(
@@ -219,6 +238,8 @@ def run_demo(
     )
     demo = Demo(settings, robots, per_minute, seed, speed)
     fleet, server = build_server(settings)
+    if settings.auth == "tokens":
+        demo.issue_tokens(fleet)
     rate = per_minute
     if rate is None:  # SPEC §2 default load 0.8: λ = 0.8 A / s̄ per step
         rate = EnvConfig(width=fleet.world.width, height=fleet.world.height, num_agents=robots).rate
@@ -240,7 +261,8 @@ def run_demo(
             f"(OpenAPI {demo.api}/docs)\n"
             f"  database {fleet.engine.url.render_as_string(hide_password=True)}  "
             f"robots {robots}  tasks/min {rate:.2f}  step {fleet.step_s:.2f} s  seed {seed}\n"
-            f"  Ctrl-C stops everything.",
+            + (f"  dashboard token (operator): {demo.token}\n" if demo.token else "")
+            + "  Ctrl-C stops everything.",
             flush=True,
         )
         for target, args in (

@@ -48,6 +48,7 @@ class RunConfig:
 class Fleet:
     def __init__(self, settings: Settings) -> None:
         from fleetbid.service.auctioneer import Auctioneer
+        from fleetbid.service.auth import Authenticator
         from fleetbid.service.brokers import Brokers
 
         self.settings = settings
@@ -59,9 +60,11 @@ class Fleet:
         self.lock = threading.RLock()
         self.epoch = time.time()
         self.started_at = time.time()
+        self.db_failed_at = 0.0  # the last database outage seen (service/db_health.py)
         self.run = RunConfig(
             settings.lookahead, settings.queue, settings.tick_s, settings.bid_window_s
         )
+        self.auth = Authenticator(self)
         self.brokers = Brokers(self)
         self.auctioneer = Auctioneer(self)
         self.vda5050: MasterController | None = None

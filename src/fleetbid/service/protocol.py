@@ -15,7 +15,9 @@ Sockets (the report's three brokers):
 - **Bidding broker** — server PULL, robot PUSH: ``bid``.
 
 Cells are ``[x, y]`` integers; positions are ``[x, y]`` in cells (floats while moving);
-``deadline`` and ``create`` are steps of the service clock; bid levels are 0 … 10.
+``deadline`` and ``create`` are steps of the service clock; bid levels are 0 … 10. Every
+robot → server message may carry ``token``, the robot's own (needed when the server runs with
+``--auth tokens``).
 """
 
 from __future__ import annotations
@@ -58,7 +60,14 @@ class TaskInfo(BaseModel):
 # ----------------------------------------------------------------------------- robot → server
 
 
-class Register(_Msg):
+class _FromRobot(_Msg):
+    # The robot's token (fleetbid token create --role robot): required by a server with
+    # --auth tokens, which drops a message whose token is not the claimed robot's; optional
+    # otherwise.
+    token: Annotated[str, Field(max_length=128)] | None = None
+
+
+class Register(_FromRobot):
     type: Literal["register"] = "register"
     robot: RobotId
     name: Annotated[str, Field(max_length=128)] = ""  # amr.name is 128 characters
@@ -68,7 +77,7 @@ class Register(_Msg):
     bidder: Literal["robot", "server"] = "robot"
 
 
-class Heartbeat(_Msg):
+class Heartbeat(_FromRobot):
     type: Literal["heartbeat"] = "heartbeat"
     robot: RobotId
     position: Position
@@ -78,7 +87,7 @@ class Heartbeat(_Msg):
     tasks: list[TaskId] = Field(default_factory=list)  # held, in order
 
 
-class TaskUpdate(_Msg):
+class TaskUpdate(_FromRobot):
     type: Literal["task_update"] = "task_update"
     robot: RobotId
     task: TaskId
@@ -87,7 +96,7 @@ class TaskUpdate(_Msg):
     reason: str = ""
 
 
-class Deregister(_Msg):
+class Deregister(_FromRobot):
     type: Literal["deregister"] = "deregister"
     robot: RobotId
 
@@ -99,7 +108,7 @@ class BidEntry(BaseModel):
     level: Level
 
 
-class BidMsg(_Msg):
+class BidMsg(_FromRobot):
     """A robot's bids in one round; the server applies the look-ahead rule to them again."""
 
     type: Literal["bid"] = "bid"

@@ -18,6 +18,7 @@ from typing import cast
 from sqlalchemy import Table, bindparam, select, update
 from sqlalchemy.orm import Session
 
+from fleetbid.robot.controller import BACKOFF_MAX_S
 from fleetbid.service import protocol
 from fleetbid.service.db.models import (
     AMR,
@@ -34,6 +35,8 @@ from fleetbid.service.errors import Invalid, NotFound
 from fleetbid.service.fleet import Fleet
 from fleetbid.service.schemas import RobotCreate, RobotPublic, RobotState
 from fleetbid.service.tasks import fail, held_tasks, iso, log_event, requeue, task_info
+
+RECONNECT_S = BACKOFF_MAX_S  # the robot agent's longest ZeroMQ reconnect interval
 
 
 @dataclass
@@ -268,17 +271,22 @@ def flush_heartbeats(fleet: Fleet, buffer: HeartbeatBuffer) -> None:
 def sweep_offline(fleet: Fleet) -> list[str]:
     """Mark robots silent past the timeout offline and re-queue what they have not picked up.
 
-    Silence counts from the newer of the last report and the server's start, so a restarted
-    server does not drop robots that have had no chance to report yet."""
+    Silence counts from the newer of the last report, the server's start and the last database
+    outage, so a restarted server (or one whose database was away, when reports could not be
+    stored) does not drop robots that have had no chance to report yet. A robot not heard since
+    a restart gets :data:`RECONNECT_S` more: its ZeroMQ socket retries with back-off up to that
+    long (issue 8: robots were dropped, their tasks given to others while they drove them)."""
     now = fleet.now()
-    cutoff = now - fleet.settings.heartbeat_timeout_s
-    if fleet.started_at > cutoff:
+    timeout = fleet.settings.heartbeat_timeout_s
+    cutoff = now - timeout
+    if max(fleet.started_at, fleet.db_failed_at) > cutoff:
         return []
+    silent = select(AMR).where(AMR.last_seen < cutoff, AMR.status.notin_((OFFLINE, REMOVED)))
+    if now - fleet.started_at < timeout + RECONNECT_S:
+        silent = silent.where(AMR.last_seen >= fleet.started_at)
     gone: list[str] = []
     with fleet.writing() as s:
-        robots = s.scalars(
-            select(AMR).where(AMR.last_seen < cutoff, AMR.status.notin_((OFFLINE, REMOVED)))
-        ).all()
+        robots = s.scalars(silent).all()
         for robot in robots:
             log_event(
                 s,

@@ -324,3 +324,31 @@ class MapPublic(BaseModel):
     grid: tuple[int, int]
     cell_size: float
     stations: dict[str, tuple[int, int]]
+
+
+class TokenCreate(BaseModel):
+    """``POST /api/tokens``: a ``robot`` token needs ``robot`` (its id), other roles take none."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    role: Literal["viewer", "operator", "admin", "robot"]
+    name: Annotated[str, Field(max_length=128)] = ""
+    robot: Key | None = None
+
+
+class TokenPublic(BaseModel):
+    """A token as listed: never the token itself, only its first characters (``hint``)."""
+
+    id: int
+    name: str
+    role: str
+    robot: str | None
+    hint: str
+    created: datetime
+    revoked: datetime | None
+
+
+class TokenIssued(TokenPublic):
+    """The new token, shown this once (the server keeps only its hash)."""
+
+    token: str

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from fleetbid.service.settings import Settings
+from fleetbid.service.settings import Settings, is_loopback
 from fleetbid.sim.types import ConfigError
 
 
@@ -60,6 +60,8 @@ def build_server(settings: Settings) -> tuple[Any, Any]:
         log_level="warning",
         access_log=False,
         timeout_graceful_shutdown=2,  # an open dashboard stream must not hold a shutdown
+        ssl_keyfile=str(settings.ssl_keyfile) if settings.ssl_keyfile else None,
+        ssl_certfile=str(settings.ssl_certfile) if settings.ssl_certfile else None,
     )
     return fleet, uvicorn.Server(config)
 
@@ -69,6 +71,13 @@ def serve(settings: Settings) -> None:
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
+    # Secrets (token pepper, MQTT and database passwords) are shown as *** (issue 8).
+    logging.getLogger("fleetbid.service").info("settings: %s", settings.describe())
+    if settings.auth == "off" and not is_loopback(settings.host):  # --insecure
+        logging.getLogger("fleetbid.service").warning(
+            "authentication is off: anyone who reaches %s may use the API and the brokers",
+            settings.host,
+        )
     fleet, server = build_server(settings)
     try:
         with interrupt_on_sigterm():
@@ -95,7 +104,8 @@ class Background:
                 self.stop()
                 raise RuntimeError("the API server did not start")
             time.sleep(0.02)
-        self.url = f"http://{settings.host}:{settings.port}"
+        scheme = "https" if settings.ssl_certfile else "http"
+        self.url = f"{scheme}://{settings.host}:{settings.port}"
 
     def stop(self) -> None:
         self.server.should_exit = True

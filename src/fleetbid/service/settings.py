@@ -6,9 +6,11 @@ e.g. ``FLEETBID_DB=postgresql://postgres@127.0.0.1/fleet``.
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
+from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 TURTLEBOT3_SPEED = 0.26  # m/s, the report's TurtleBot3 Waffle Pi
@@ -73,8 +75,11 @@ class Settings(BaseSettings):
         None, description="VDA 5050 master control: MQTT broker mqtt://HOST:PORT (off if unset)."
     )
     mqtt_user: str | None = Field(None, description="MQTT user name.")
-    mqtt_password: str | None = Field(None, description="MQTT password.")
+    mqtt_password: SecretStr | None = Field(None, description="MQTT password (a secret).")
     mqtt_tls: bool = Field(False, description="Connect to the MQTT broker over TLS.")
+    mqtt_ca: Path | None = Field(
+        None, description="CA certificate(s) that sign the MQTT broker's (default: system's)."
+    )
     vda5050_interface: str = Field("uagv", description="VDA 5050 interfaceName of the topics.")
     vda5050_major: str = Field("v2", description="VDA 5050 majorVersion of the topics.")
     vda5050_version: str = Field("2.0.0", description="VDA 5050 version in message headers.")
@@ -88,6 +93,54 @@ class Settings(BaseSettings):
         None, description="Only these vehicles join: MANUFACTURER/SERIAL,… (default: any)."
     )
 
+    # Security (issue 8, docs/service.md "Authentication")
+    auth: Literal["off", "tokens"] = Field(
+        "off", description="API and robot authentication: off, or tokens (fleetbid token)."
+    )
+    insecure: bool = Field(False, description="Allow a non-loopback --host without authentication.")
+    token_pepper: SecretStr | None = Field(
+        None, description="Key of the tokens' HMAC-SHA256 hashes (a secret)."
+    )
+    ssl_keyfile: Path | None = Field(None, description="TLS private key of the API (HTTPS).")
+    ssl_certfile: Path | None = Field(None, description="TLS certificate chain of the API.")
+    task_rate: float = Field(
+        0.0, ge=0, le=1e6, description="Task creations per second per client (0 = no limit)."
+    )
+    task_burst: int = Field(20, ge=1, le=1000000, description="Burst of the task rate limit.")
+
+    @model_validator(mode="after")
+    def _exposure(self) -> Settings:
+        if self.auth == "off" and not self.insecure and not is_loopback(self.host):
+            raise ValueError(
+                f"host: {self.host} is reachable from other machines but authentication is "
+                "off; add --auth tokens (see docs/service.md) or --insecure"
+            )
+        if (self.ssl_keyfile is None) != (self.ssl_certfile is None):
+            raise ValueError("ssl_certfile: HTTPS needs both --ssl-keyfile and --ssl-certfile")
+        for name in ("ssl_keyfile", "ssl_certfile", "mqtt_ca"):
+            path = getattr(self, name)
+            if path is not None and not Path(path).is_file():
+                raise ValueError(f"{name}: no such file {str(path)!r}")
+        return self
+
+    def describe(self) -> dict[str, Any]:
+        """The settings for logs and printouts: secrets as ``***``, the database password too."""
+        from fleetbid.service.db.session import safe_url
+
+        out: dict[str, Any] = {}
+        for name, value in self.model_dump().items():
+            if isinstance(value, SecretStr) or name in SECRET_FIELDS:
+                value = None if value is None else "***"
+            elif name == "db":
+                try:
+                    value = safe_url(value)
+                except Exception:  # an unparsable URL: show nothing of it
+                    value = "***"
+            elif isinstance(value, Path):
+                value = str(value)
+            out[name] = value
+        return out
+
     @model_validator(mode="after")
     def _bidder_known(self) -> Settings:
         if self.policy is None:
@@ -97,3 +150,19 @@ class Settings(BaseSettings):
                 known = ", ".join(sorted(DISPATCHERS))
                 raise ValueError(f"dispatcher: unknown {self.dispatcher!r} (known: {known})")
         return self
+
+
+SECRET_FIELDS = ("mqtt_password", "token_pepper")
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to anything
+
+
+def secret(value: SecretStr | None) -> str | None:
+    return None if value is None else value.get_secret_value()

@@ -27,6 +27,7 @@ from starlette.concurrency import run_in_threadpool
 
 from fleetbid.service.api.deps import FleetDep
 from fleetbid.service.auctioneer import recent_rounds
+from fleetbid.service.auth import VIEWER_RULE
 from fleetbid.service.dashboard import runs
 from fleetbid.service.db.models import OPEN_STATES, Task
 from fleetbid.service.metrics import live_metrics
@@ -152,7 +153,7 @@ def _feed(request: Request) -> LiveFeed:
     return feed
 
 
-@router.get("/events", response_class=StreamingResponse)
+@router.get("/events", response_class=StreamingResponse, dependencies=[VIEWER_RULE])
 async def events(request: Request) -> StreamingResponse:
     """Server-sent events: ``event: state`` with the fleet's snapshot every ``interval`` s."""
     feed = _feed(request)
@@ -172,7 +173,7 @@ async def events(request: Request) -> StreamingResponse:
     )
 
 
-@router.get("/metrics/history", response_model=list[KpiSample])
+@router.get("/metrics/history", response_model=list[KpiSample], dependencies=[VIEWER_RULE])
 def metrics_history(
     request: Request, minutes: Annotated[float, Query(gt=0, le=60)] = 60
 ) -> list[KpiSample]:
@@ -181,13 +182,13 @@ def metrics_history(
     return [h for h in _feed(request).history if h.at >= since]
 
 
-@router.get("/runs", response_model=list[RunSummary])
+@router.get("/runs", response_model=list[RunSummary], dependencies=[VIEWER_RULE])
 def list_runs(fleet: FleetDep) -> list[RunSummary]:
     """Training runs under ``--runs`` (newest first; empty without ``--runs``)."""
     return runs.list_runs(fleet)
 
 
-@router.get("/runs/{name}", response_model=RunCurves)
+@router.get("/runs/{name}", response_model=RunCurves, dependencies=[VIEWER_RULE])
 def get_run(fleet: FleetDep, name: str) -> RunCurves:
     """One run's learning curves: every numeric column of its ``metrics.csv``."""
     return runs.run_curves(fleet, name)

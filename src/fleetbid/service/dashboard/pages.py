@@ -9,17 +9,19 @@ from fastapi import APIRouter
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
+from fleetbid.service.auth import PUBLIC_RULE
+
 STATIC = Path(__file__).parent / "static"
 
 router = APIRouter(include_in_schema=False)
 
 
-@router.get("/")
+@router.get("/", dependencies=[PUBLIC_RULE])
 def index() -> FileResponse:
     return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
 
 
-@router.get("/training")
+@router.get("/training", dependencies=[PUBLIC_RULE])
 def training() -> FileResponse:
     return FileResponse(STATIC / "training.html", headers={"Cache-Control": "no-cache"})
 

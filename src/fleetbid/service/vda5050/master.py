@@ -40,6 +40,7 @@ from sqlalchemy import select
 
 from fleetbid.service import protocol
 from fleetbid.service.db.models import AMR, ASSIGNED, HELD_STATES, OFFLINE, PICKED_UP, REMOVED, Task
+from fleetbid.service.settings import secret
 from fleetbid.service.vda5050 import models as m
 from fleetbid.service.vda5050.mapping import (
     NodeMap,
@@ -75,7 +76,9 @@ def parse_mqtt_url(url: str) -> tuple[str, int, bool]:
     return u.hostname, port, tls
 
 
-def make_client(client_id: str, user: str | None, password: str | None, tls: bool) -> Any:
+def make_client(
+    client_id: str, user: str | None, password: str | None, tls: bool, ca: str | None = None
+) -> Any:
     import paho.mqtt.client as mqtt
 
     client = mqtt.Client(
@@ -84,7 +87,7 @@ def make_client(client_id: str, user: str | None, password: str | None, tls: boo
     if user:
         client.username_pw_set(user, password)
     if tls:
-        client.tls_set(cert_reqs=ssl.CERT_REQUIRED)
+        client.tls_set(ca_certs=ca, cert_reqs=ssl.CERT_REQUIRED)
     client.reconnect_delay_set(min_delay=1, max_delay=2)
     return client
 
@@ -178,7 +181,11 @@ class MasterController:
     def start(self) -> None:
         st = self.fleet.settings
         client = make_client(
-            f"fleetbid-master-{uuid.uuid4().hex[:8]}", st.mqtt_user, st.mqtt_password, self.tls
+            f"fleetbid-master-{uuid.uuid4().hex[:8]}",
+            st.mqtt_user,
+            secret(st.mqtt_password),
+            self.tls,
+            str(st.mqtt_ca) if st.mqtt_ca else None,
         )
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect

@@ -7,12 +7,13 @@ from typing import Any
 from fastapi import APIRouter
 
 from fleetbid.service.api.deps import FleetDep
+from fleetbid.service.auth import VIEWER_RULE
 from fleetbid.service.errors import NotFound
 
 router = APIRouter(tags=["vda5050"])
 
 
-@router.get("/vda5050")
+@router.get("/vda5050", dependencies=[VIEWER_RULE])
 def vda5050_status(fleet: FleetDep) -> dict[str, Any]:
     """Broker connection, counters (received, rejected by reason, orders sent, median order
     acceptance) and every vehicle heard: connection, dispatchable and why, order, errors."""

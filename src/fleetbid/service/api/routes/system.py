@@ -11,6 +11,7 @@ from fleetbid import __version__
 from fleetbid.service import robots
 from fleetbid.service.api.deps import FleetDep
 from fleetbid.service.auctioneer import recent_rounds
+from fleetbid.service.auth import OPERATOR_RULE, VIEWER_RULE
 from fleetbid.service.dashboard.runs import run_dir
 from fleetbid.service.db.session import current_revision
 from fleetbid.service.errors import Invalid, NotFound
@@ -31,12 +32,12 @@ from fleetbid.sim.types import ConfigError
 router = APIRouter(tags=["system"])
 
 
-@router.get("/auctioneer", response_model=AuctioneerPublic)
+@router.get("/auctioneer", response_model=AuctioneerPublic, dependencies=[VIEWER_RULE])
 def get_auctioneer(fleet: FleetDep) -> AuctioneerPublic:
     return fleet.auctioneer.public()
 
 
-@router.patch("/auctioneer", response_model=AuctioneerPublic)
+@router.patch("/auctioneer", response_model=AuctioneerPublic, dependencies=[OPERATOR_RULE])
 def update_auctioneer(fleet: FleetDep, body: AuctioneerUpdate) -> AuctioneerPublic:
     """Change K, N, the tick or the bid window, pause the auctioneer, or switch the
     server-side bidder (``dispatcher``, ``policy`` = a run under ``--runs``, ``bidding``),
@@ -61,6 +62,7 @@ def update_auctioneer(fleet: FleetDep, body: AuctioneerUpdate) -> AuctioneerPubl
     "/auctioneer/round",
     response_model=RoundPublic,
     responses={204: {"description": "Nothing to dispatch"}},
+    dependencies=[OPERATOR_RULE],
 )
 def run_round(fleet: FleetDep) -> RoundPublic | Response:
     """Run one round now (204 when there is nothing to dispatch)."""
@@ -70,7 +72,7 @@ def run_round(fleet: FleetDep) -> RoundPublic | Response:
     return rnd
 
 
-@router.get("/rounds", response_model=list[RoundPublic])
+@router.get("/rounds", response_model=list[RoundPublic], dependencies=[VIEWER_RULE])
 def list_rounds(
     fleet: FleetDep, limit: Annotated[int, Query(ge=1, le=10000)] = 100
 ) -> list[RoundPublic]:
@@ -78,7 +80,7 @@ def list_rounds(
     return recent_rounds(fleet, limit)
 
 
-@router.get("/rounds/{round_id}/matrix", response_model=RoundMatrix)
+@router.get("/rounds/{round_id}/matrix", response_model=RoundMatrix, dependencies=[VIEWER_RULE])
 def round_matrix(fleet: FleetDep, round_id: int) -> RoundMatrix:
     """A recent round's full bid matrix before and after the look-ahead rule, and its winners
     (the last rounds only, kept in memory; 404 for older ones)."""
@@ -88,18 +90,18 @@ def round_matrix(fleet: FleetDep, round_id: int) -> RoundMatrix:
     return m
 
 
-@router.get("/metrics", response_model=MetricsPublic)
+@router.get("/metrics", response_model=MetricsPublic, dependencies=[VIEWER_RULE])
 def metrics(fleet: FleetDep) -> MetricsPublic:
     """SPEC §4 over the completed tasks, live, in steps of the service clock."""
     return live_metrics(fleet)
 
 
-@router.get("/map", response_model=MapPublic)
+@router.get("/map", response_model=MapPublic, dependencies=[VIEWER_RULE])
 def get_map(fleet: FleetDep) -> MapPublic:
     return MapPublic.model_validate(fleet.world.to_json())
 
 
-@router.get("/health", response_model=HealthPublic)
+@router.get("/health", response_model=HealthPublic, dependencies=[VIEWER_RULE])
 def health(fleet: FleetDep, response: Response) -> HealthPublic:
     """Liveness and the state of database and brokers (503 when the database does not answer)."""
     url = fleet.engine.url

@@ -457,4 +457,4 @@ async function main() {
   connect();
 }
 
-main();
+main().catch((e) => announce($("conn"), e.message, false)); // e.g. 401: the token form is up

@@ -1,3 +1,50 @@
+// With `fleetbid serve --auth tokens` the dashboard needs an API token (docs/service.md,
+// "Authentication"). It is kept in localStorage and sent as `Authorization: Bearer` with
+// every call; a copy in a SameSite=Strict cookie serves the live feed, since EventSource
+// cannot send headers (the server takes the cookie for reads only).
+const TOKEN_KEY = "fleetbid_token";
+
+function storedToken() {
+  try { return localStorage.getItem(TOKEN_KEY) || ""; } catch { return ""; }
+}
+
+function setCookie(value) {
+  const secure = location.protocol === "https:" ? "; Secure" : "";
+  document.cookie = `${TOKEN_KEY}=${encodeURIComponent(value)}; path=/api; SameSite=Strict${secure}`;
+}
+
+if (storedToken()) setCookie(storedToken()); // the cookie ends with the browser session
+
+let asking = false;
+
+// A small sign-in form at the top of the page; the page reloads with the new token.
+export function askToken(message) {
+  if (asking) return;
+  asking = true;
+  const form = document.createElement("form");
+  form.id = "token-form";
+  form.className = "panel wide token";
+  form.setAttribute("aria-labelledby", "token-h");
+  form.innerHTML = `<h2 id="token-h">API token needed</h2>
+    <p id="token-help" class="help">${esc(message)}. Paste a token from
+      <code>fleetbid token create --role viewer|operator|admin</code>; this browser keeps it.</p>
+    <div class="row">
+      <label>Token <input id="token-input" type="password" autocomplete="off" required
+        spellcheck="false" aria-describedby="token-help"></label>
+      <button type="submit">Use token</button>
+    </div>`;
+  (document.getElementById("main") || document.body).prepend(form);
+  form.addEventListener("submit", (e) => {
+    e.preventDefault();
+    const value = form.querySelector("#token-input").value.trim();
+    if (!value) return;
+    try { localStorage.setItem(TOKEN_KEY, value); } catch { /* private mode: cookie only */ }
+    setCookie(value);
+    location.reload();
+  });
+  form.querySelector("#token-input").focus();
+}
+
 // Calls of the public REST API (the dashboard does nothing the API cannot).
 export async function api(method, path, body) {
   const init = { method, headers: {} };
@@ -5,6 +52,8 @@ export async function api(method, path, body) {
     init.headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
   }
+  const token = storedToken();
+  if (token) init.headers["Authorization"] = `Bearer ${token}`;
   const resp = await fetch(`/api${path}`, init);
   const text = await resp.text();
   const data = text ? JSON.parse(text) : null;
@@ -13,6 +62,7 @@ export async function api(method, path, body) {
     const msg = Array.isArray(detail)
       ? detail.map((d) => `${(d.loc || []).slice(1).join(".")}: ${d.msg}`).join("; ")
       : detail || resp.statusText;
+    if (resp.status === 401) askToken(msg);
     throw new Error(msg);
   }
   return data;

@@ -82,4 +82,4 @@ async function main() {
   if (state.runs.length) show(state.runs[0].name);
 }
 
-main();
+main().catch((e) => announce(document.getElementById("run-msg"), e.message, false));
