@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,40 +24,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-import httpx
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result
+from _common import serve_process, write_result
 from fleetbid.service.loadtest import LoadConfig, render, run
 
 TARGET_P99_MS = 100.0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def serve(db: str, log: Path) -> tuple[subprocess.Popen[bytes], str]:
-    """``fleetbid serve`` in its own process (it does not share a GIL with the robots)."""
-    port = free_port()
-    exe = shutil.which("fleetbid", path=str(Path(sys.executable).parent)) or "fleetbid"
-    cmd = [exe, "serve", "--db", db, "--port", str(port), "--lookahead", "20"]
-    for flag in ("--command-port", "--task-port", "--bidding-port"):
-        cmd += [flag, str(free_port())]
-    proc = subprocess.Popen(cmd, stdout=log.open("wb"), stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            httpx.get(f"{url}/api/health").raise_for_status()
-            return proc, url
-        except httpx.HTTPError:
-            if time.monotonic() > deadline or proc.poll() is not None:
-                proc.kill()
-                raise RuntimeError(f"fleetbid serve did not start (see {log})") from None
-            time.sleep(0.2)
+    return serve_process(db, "--lookahead", "20", log=log)
 
 
 def cpu_seconds(pid: int) -> float:

@@ -29,7 +29,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -43,19 +42,13 @@ import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result
+from _common import free_port, serve_process, write_result
 from fleetbid.service.server import Background
 from fleetbid.service.settings import Settings
 
 POSTGRES = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 TARGET_P99_MS = {100: 20.0, 1000: 100.0}
 TARGET_CREATE_PER_S = 300.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start(db: str, **values: Any) -> Background:
@@ -140,27 +133,6 @@ def round_latency(
     }
 
 
-def serve_process(db: str) -> tuple[subprocess.Popen[bytes], str]:
-    """``fleetbid serve`` in its own process (the client threads here do not share its GIL)."""
-    port = free_port()
-    exe = shutil.which("fleetbid", path=str(Path(sys.executable).parent)) or "fleetbid"
-    cmd = [exe, "serve", "--db", db, "--port", str(port), "--heartbeat-timeout", "3600"]
-    for flag in ("--command-port", "--task-port", "--bidding-port"):
-        cmd += [flag, str(free_port())]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            httpx.get(f"{url}/api/health").raise_for_status()
-            return proc, url
-        except httpx.HTTPError:
-            if time.monotonic() > deadline or proc.poll() is not None:
-                proc.kill()
-                raise RuntimeError("fleetbid serve did not start") from None
-            time.sleep(0.2)
-
-
 WRK_SCRIPT = """
 wrk.method = "POST"
 wrk.body = '{"start": [1, 2], "end": [7, 8], "ability": 1}'
@@ -208,7 +180,7 @@ def load_httpx(url: str, n: int, threads: int) -> tuple[int, float, int]:
 
 
 def creation_throughput(db: str, label: str, n: int, client: str) -> dict[str, Any]:
-    proc, url = serve_process(db)
+    proc, url = serve_process(db, "--heartbeat-timeout", "3600", timeout=30)
     try:
         with httpx.Client(base_url=url, timeout=60) as c:
             c.post("/api/robots", json={"id": "r0", "ability": 2}).raise_for_status()

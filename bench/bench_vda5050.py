@@ -23,7 +23,6 @@ import argparse
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,16 +36,10 @@ import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result
+from _common import free_port, write_result
 from fleetbid.service.vda5050 import models as m
 from fleetbid.service.vda5050.mapping import task_of_order
 from fleetbid.service.vda5050.master import make_client, parse_mqtt_url
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def fleetbid() -> list[str]:
