@@ -35,7 +35,10 @@ def cluster() -> Iterator[LocalCluster]:
         if REQUIRE:
             pytest.fail(f"FLEETBID_REQUIRE_SERVICES is set but Ray did not start: {exc}")
         pytest.skip(f"Ray did not start: {exc}")
-    yield c
+    with pytest.MonkeyPatch.context() as mp:  # the driver (this process) needs the token
+        for name, value in c.client_env.items():
+            mp.setenv(name, value)
+        yield c
     c.stop()
     assert c.processes() == [], "the Ray cluster left processes behind"
 

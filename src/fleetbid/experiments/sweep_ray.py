@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -117,7 +118,13 @@ def free_port() -> int:
 class LocalCluster:
     """``ray start --head`` on 127.0.0.1 with ``num_cpus`` CPUs, its own free ports and a
     temporary folder, in a new process session; :meth:`stop` ends that session's processes (by
-    its process group id) and removes the folder. Usable as a context manager."""
+    its process group id) and removes the folder. Usable as a context manager.
+
+    The cluster uses Ray's token authentication with a token of its own (``client_env``: the
+    ``RAY_AUTH_MODE`` and ``RAY_AUTH_TOKEN`` a driver needs to connect), whatever the calling
+    process's environment says: a local ``ray.init()`` earlier in the same process turns token
+    mode on in ``os.environ`` without a token file, and a ``ray start`` inheriting that fails.
+    """
 
     def __init__(self, num_cpus: int = 2, ray: str | None = None, timeout: float = 60.0) -> None:
         self.num_cpus = num_cpus
@@ -128,6 +135,7 @@ class LocalCluster:
         self.address = f"127.0.0.1:{self.port}"
         self.temp_dir = tempfile.mkdtemp(prefix="fbray", dir="/tmp")  # short: socket paths
         self.proc: subprocess.Popen[bytes] | None = None
+        self.client_env = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
 
     def start(self) -> LocalCluster:
         ports = {
@@ -145,8 +153,9 @@ class LocalCluster:
         argv += ["--include-dashboard", "false", "--disable-usage-stats"]
         for flag, port in ports.items():
             argv += [flag, str(port)]
-        env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+        env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", **self.client_env}
         env.pop("RAY_ADDRESS", None)
+        env.pop("RAY_AUTH_TOKEN_PATH", None)
         log = open(Path(self.temp_dir) / "ray_start.log", "wb")  # noqa: SIM115 (child owns it)
         self.proc = subprocess.Popen(
             argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
