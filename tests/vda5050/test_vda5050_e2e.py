@@ -113,8 +113,12 @@ def test_killed_vehicle__last_will_requeues_unstarted_tasks(
         live, task["id"]
     )
     assert live.robot("fleetbid-slow")["status"] == "offline"  # type: ignore[index]
-    conns = [c["connectionState"] for c in spy.of("connection")]
-    assert conns[-1] == "CONNECTIONBROKEN"
+    # the spy's own subscription hears the last will too, possibly after the server did
+    wait_until(
+        lambda: [c["connectionState"] for c in spy.of("connection")][-1:] == ["CONNECTIONBROKEN"],
+        10,
+        "the spy to see the last will as the last connection state",
+    )
 
 
 def test_action_failure__fails_the_task(
