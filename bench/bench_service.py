@@ -42,7 +42,7 @@ import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import free_port, serve_process, write_result
+from _common import serve_process, write_result
 from fleetbid.service.server import Background
 from fleetbid.service.settings import Settings
 
@@ -54,7 +54,7 @@ TARGET_CREATE_PER_S = 300.0
 def start(db: str, **values: Any) -> Background:
     settings = Settings(
         db=db,
-        port=free_port(),
+        port=0,
         command_port=0,
         task_port=0,
         bidding_port=0,

@@ -56,7 +56,7 @@ class Live:
     """A server in this process on real sockets; ``client`` speaks HTTP to it."""
 
     def __init__(self, db: str, **overrides: Any) -> None:
-        self.settings = Settings(db=db, port=free_port(), **{**FAST, **overrides})
+        self.settings = Settings(db=db, port=0, **{**FAST, **overrides})
         self.background = Background(self.settings)
         self.fleet = self.background.fleet
         self.url = self.background.url

@@ -112,7 +112,7 @@ class Live:
     def __init__(self, db: str, **overrides: Any) -> None:
         values = {
             "db": db,
-            "port": free_port(),
+            "port": 0,  # Background binds a free one itself
             "command_port": 0,
             "task_port": 0,
             "bidding_port": 0,

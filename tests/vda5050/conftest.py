@@ -162,7 +162,7 @@ class Live:
     def __init__(self, db: str, mqtt: str, interface: str, **overrides: Any) -> None:
         values = {
             "db": db,
-            "port": free_port(),
+            "port": 0,  # Background binds a free one itself
             "mqtt": mqtt,
             "vda5050_interface": interface,
             **FAST,

@@ -89,14 +89,30 @@ def serve(settings: Settings) -> None:
 
 
 class Background:
-    """A server in a thread of this process (tests and benchmarks): real sockets, one process."""
+    """A server in a thread of this process (tests and benchmarks): real sockets, one process.
+
+    It binds its listening socket itself and hands it to uvicorn, so ``port=0`` takes a free
+    port with no window in which another socket can take it (``url`` says which)."""
 
     def __init__(self, settings: Settings) -> None:
         import threading
         import time
 
-        self.fleet, self.server = build_server(settings)
-        self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
+        family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((settings.host, settings.port))
+        except OSError as exc:
+            sock.close()
+            raise ConfigError(
+                "--port", f"cannot listen on {settings.host}:{settings.port} ({exc.strerror})"
+            ) from None
+        port = int(sock.getsockname()[1])
+        self.fleet, self.server = build_server(settings.model_copy(update={"port": port}))
+        self.thread = threading.Thread(
+            target=self.server.run, kwargs={"sockets": [sock]}, name="uvicorn", daemon=True
+        )
         self.thread.start()
         deadline = time.monotonic() + 30
         while not self.server.started:
@@ -105,7 +121,7 @@ class Background:
                 raise RuntimeError("the API server did not start")
             time.sleep(0.02)
         scheme = "https" if settings.ssl_certfile else "http"
-        self.url = f"{scheme}://{settings.host}:{settings.port}"
+        self.url = f"{scheme}://{settings.host}:{port}"
 
     def stop(self) -> None:
         self.server.should_exit = True
