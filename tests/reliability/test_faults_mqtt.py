@@ -166,21 +166,23 @@ def test_mqtt_broker_restart_mid_order__state_request_and_one_completion(
     live, wire, db = setup
     post(live, "long", [0, 0], [9, 9])  # 18 cells at 4 cells/s: about 5 s under way
     wait_until(lambda: status(live, "long") == "picked_up", 15, "the order under way")
+
+    def state_requests() -> int:
+        sent = live.client.get("/api/vda5050").json()["instant_actions_by_type"]
+        return int(sent.get("stateRequest", 0))
+
+    before = state_requests()
     broker.kill()
     wait_until(lambda: not live.client.get("/api/vda5050").json()["connected"], 10, "lost")
     time.sleep(0.5)
     restarted = time.time()
     broker.start()
     wait_until(lambda: live.client.get("/api/vda5050").json()["connected"], 15, "reconnected")
-
-    def state_requested() -> bool:
-        return any(
-            a["actionType"] == "stateRequest"
-            for _, msg in wire.of("instantActions", restarted)
-            for a in msg["actions"]
-        )
-
-    wait_until(state_requested, 15, "a stateRequest after the reconnect")
+    # the master sends it on reconnecting; the wire, reconnecting on its own back-off, may
+    # subscribe too late to see it, so the master's count says it was sent, and the wire
+    # (once back) that nothing else went wrong
+    wait_until(lambda: state_requests() > before, 15, "a stateRequest after the reconnect")
+    wait_until(lambda: wire.of("state", restarted), 15, "the wire to hear the vehicle again")
     wait_until(lambda: status(live, "long") == "completed", 20, "the order completed")
     post(live, "next", [1, 1], [2, 2])
     wait_until(lambda: status(live, "next") == "completed", 15, "the next task")

@@ -133,6 +133,7 @@ class Stats:
     rejected_by_reason: Counter[str] = field(default_factory=Counter)
     orders_sent: int = 0
     instant_actions_sent: int = 0
+    instant_actions_by_type: Counter[str] = field(default_factory=Counter)
     accept_ms: deque[float] = field(default_factory=lambda: deque(maxlen=10000))
 
 
@@ -627,6 +628,7 @@ class MasterController:
         )
         self._publish(v, "instantActions", msg, qos=1)
         self.stats.instant_actions_sent += 1
+        self.stats.instant_actions_by_type[action_type] += 1
 
     def _publish(self, v: Vehicle, kind: str, msg: BaseModel, qos: int) -> None:
         if self._client is None:
@@ -729,6 +731,7 @@ class MasterController:
             "rejected_by_reason": dict(self.stats.rejected_by_reason),
             "orders_sent": self.stats.orders_sent,
             "instant_actions_sent": self.stats.instant_actions_sent,
+            "instant_actions_by_type": dict(self.stats.instant_actions_by_type),
             "accept_ms_median": acc[len(acc) // 2] if acc else None,
         }
 
