@@ -55,7 +55,8 @@ def test_bidding__server_side_awards_equal_lookahead_auction(
     sqlite_url: str, live_factory: Any, matrix: list[list[int]]
 ) -> None:
     m = np.asarray(matrix)
-    live = live_factory(sqlite_url, lookahead=m.shape[1])
+    # robots registered over REST send no heartbeats: no timeout while the test sets up
+    live = live_factory(sqlite_url, lookahead=m.shape[1], heartbeat_timeout_s=3600)
     live.fleet.run.paused = True
     for j in range(m.shape[0]):
         live.client.post("/api/robots", json={"id": f"r{j}", "ability": 2})
@@ -118,7 +119,9 @@ def test_bidding__mixed_fleet_on_board_and_server_bids_meet_in_one_award(
     sqlite_url: str, live_factory: Any, controllers: list[Any]
 ) -> None:
     m = np.asarray(TABLE1)[[3, 2, 1, 0]]  # r0, r1 bid on board; r2, r3 through the server
-    live = live_factory(sqlite_url, lookahead=m.shape[1], bid_window_s=WINDOW_S)
+    live = live_factory(
+        sqlite_url, lookahead=m.shape[1], bid_window_s=WINDOW_S, heartbeat_timeout_s=3600
+    )
     live.fleet.run.paused = True
     for j in range(2):
         c = Controller(RobotConfig(id=f"r{j}", server=live.command, ability=2, heartbeat_s=0.2))
@@ -152,7 +155,9 @@ def test_bidding__server_side_bids_from_an_exported_policy(
     from test_robot_agent import write_policy
 
     write_policy(tmp_path / "policy")
-    live = live_factory(sqlite_url, lookahead=3, policy=tmp_path / "policy")
+    live = live_factory(
+        sqlite_url, lookahead=3, policy=tmp_path / "policy", heartbeat_timeout_s=3600
+    )
     live.fleet.run.paused = True
     assert live.client.get("/api/auctioneer").json()["dispatcher"].startswith("policy:")
     for j in range(3):
