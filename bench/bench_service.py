@@ -25,6 +25,7 @@ Results: ``bench/results/service.json``.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import shutil
@@ -42,8 +43,8 @@ import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import serve_process, write_result
-from fleetbid.service.server import Background
+from _common import RESULTS, serve_process, write_result
+from fleetbid.service.server import Background, freeze_startup_heap
 from fleetbid.service.settings import Settings
 
 POSTGRES = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -64,6 +65,7 @@ def start(db: str, **values: Any) -> Background:
     )
     server = Background(settings)
     server.fleet.run.paused = True  # only the benchmark's rounds
+    freeze_startup_heap()  # as `fleetbid serve` does once it has started
     return server
 
 
@@ -301,15 +303,20 @@ def main() -> None:
     for row in creation:
         print(f"{row['database']:<10} {row['per_second']:>8.0f} tasks/s")
 
-    path = write_result(
-        "service",
-        {
-            "load_average_after": list(os.getloadavg()),
-            "round_latency": latency,
-            "dqn": dqn_note,
-            "task_creation": creation,
-        },
-    )
+    payload: dict[str, Any] = {
+        "load_average_after": list(os.getloadavg()),
+        "round_latency": latency,
+        "dqn": dqn_note,
+        "task_creation": creation,
+    }
+    previous = RESULTS / "service.json"
+    if args.part != "all" and previous.is_file():  # keep the other part's last figures
+        old = json.loads(previous.read_text())
+        keep = ("task_creation",) if args.part == "rounds" else ("round_latency", "dqn")
+        for key in keep:
+            payload[key] = old.get(key, payload[key])
+        payload[f"{keep[0]}_from"] = old.get("machine", {})
+    path = write_result("service", payload)
     print(f"\nresults: {path}")
 
 

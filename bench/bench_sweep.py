@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result
+from _common import RESULTS, write_result
 from fleetbid.experiments import sweep
 from fleetbid.experiments.sweep_ray import LocalCluster, run_ray
 
@@ -97,6 +97,9 @@ def main() -> None:
     ap.add_argument("--parts", default="local,ray,batching")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--batching-episodes", type=int, default=200)
+    ap.add_argument(
+        "--keep", type=Path, help="sweep folders go here (DIR/local, DIR/ray) and are kept"
+    )
     args = ap.parse_args()
     parts = set(args.parts.split(","))
     grid = sweep.REPORT_GRID if args.subset == "full" else SUBSET
@@ -108,9 +111,10 @@ def main() -> None:
         "seeds": [0],
         "episodes": "the preset's: 1000 for 20-task runs, 50 for 1000-task runs",
         "target_s": TARGET_S,
-        "note": "2-core machine shared with other work: see the load averages",
+        "note": "2-core machine: the load averages say what else ran",
     }
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as tmp:
+        d = args.keep or Path(tmp)
         for part in ("local", "ray"):
             if part not in parts:
                 continue
@@ -120,6 +124,7 @@ def main() -> None:
                 res["workers"] = args.workers
             else:
                 with LocalCluster(num_cpus=args.workers) as cluster:
+                    os.environ.update(cluster.client_env)  # its token: the driver connects
                     res = measure(
                         plan, run_ray(cluster.address), {"backend": "ray", "ray_cpus": args.workers}
                     )
@@ -141,6 +146,13 @@ def main() -> None:
     if "batching" in parts:
         payload["batching"] = batching(args.workers, args.batching_episodes)
         print(json.dumps({"batching": payload["batching"]}, indent=1), flush=True)
+    previous = RESULTS / "sweep.json"
+    if previous.is_file():  # the parts not run now keep their last figures, if of this grid
+        old = json.loads(previous.read_text())
+        if old.get("grid") == payload["grid"]:
+            for part in ("local", "ray", "batching"):
+                if part not in parts and part in old:
+                    payload[part] = {**old[part], "from_run": old.get("machine", {})}
     path = write_result("sweep", payload)
     print(f"wrote {path}")
 

@@ -71,6 +71,58 @@ def test_grid__report_grid_is_the_reports_120_runs() -> None:
     assert set(episodes.values()) == {1000, 50}
 
 
+def test_plan__one_seed_runs_skip_the_trainers_validation_unless_set() -> None:
+    one = sweep.Plan(sweep.REPORT_GRID, "report", (0,), None, {}, Path("x")).configs()
+    assert {cfg.val_episodes for _, cfg in one} == {0}
+    two = sweep.Plan(sweep.REPORT_GRID, "report", (0, 1), None, {}, Path("x")).configs()
+    assert {cfg.val_episodes for _, cfg in two} == {dqn.DQNConfig().val_episodes}
+    asked = sweep.Plan(sweep.REPORT_GRID, "report", (0,), None, {"val_episodes": 4}, Path("x"))
+    assert {cfg.val_episodes for _, cfg in asked.configs()} == {4}
+
+
+def test_worker__xla_on_one_thread_keeping_the_users_flags() -> None:
+    from fleetbid.experiments.worker import xla_flags
+
+    assert xla_flags("") == "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    mine = "--xla_cpu_multi_thread_eigen=true --xla_dump_to=/tmp/d"
+    assert xla_flags(mine).split() == [*mine.split(), "intra_op_parallelism_threads=1"]
+
+
+def test_sweep__workers_end_with_a_killed_sweep(tmp_path: Path) -> None:
+    """SIGKILL of the sweep process alone (not its group): its workers do not train on."""
+    out = tmp_path / "orphans"
+    args = ["sweep", "--agents", "2,3", "--tasks", "6", "--lookahead", "2", "--episodes", "400"]
+    args += ["--set", "chunk=2", "--set", "val_episodes=0", "--out", str(out)]
+    exe = str(Path(sys.executable).with_name("fleetbid"))
+    proc = subprocess.Popen([exe, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = out / "runs" / "2A6T_K2_N0" / "seed_0" / "metrics.csv"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (metrics.is_file() and _rows(metrics)):
+            time.sleep(0.1)
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+        children = [
+            int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        ]
+        assert children, "the sweep has no worker processes"
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.monotonic() + 20
+    alive = children
+    while alive and time.monotonic() < deadline:
+        alive = [p for p in alive if Path(f"/proc/{p}").exists() and _not_zombie(p)]
+        time.sleep(0.1)
+    assert not alive, f"worker processes {alive} outlived the killed sweep"
+
+
+def _not_zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[-1][0] != "Z"
+    except OSError:
+        return False
+
+
 def test_grid__file_and_list_flags(tmp_path: Path) -> None:
     yml = tmp_path / "g.yaml"
     yml.write_text("agents: [4, 10]\ntasks: 20\nlookahead: [1, 5]\n")

@@ -35,6 +35,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
+from fleetbid.experiments.worker import setup_worker
 from fleetbid.sim.types import ConfigError
 
 FORMAT = "fleetbid-sweep"
@@ -198,7 +199,15 @@ class Plan:
             raise ConfigError("--set", f"{planned[0]} is set by the sweep's own flags, not --set")
         out = []
         for spec in self.grid.runs():
-            values = {**self.overrides, "episodes": self.episodes, "seeds": self.seeds}
+            # One seed: the trainer's greedy validation would pick nothing (it chooses the
+            # exported seed) and `fleetbid report` evaluates on held-out episodes itself; for
+            # the 1000-task runs it took longer than the training. `--set val_episodes=N`.
+            values = {
+                **({"val_episodes": 0} if len(self.seeds) == 1 else {}),
+                **self.overrides,
+                "episodes": self.episodes,
+                "seeds": self.seeds,
+            }
             values.update(dataclasses.asdict(spec))
             try:
                 cfg = dqn.make_config(self.preset, **values)
@@ -346,7 +355,7 @@ def run_local(workers: int, max_retries: int = 1) -> Backend:
         ctx = multiprocessing.get_context("spawn")
         while todo:
             n = max(1, min(workers, len(todo)))
-            pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+            pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=setup_worker)
             futures: dict[Future[dict[str, Any]], dict[str, Any]] = {
                 pool.submit(train_run, t): t for t in todo
             }

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from fleetbid.experiments import sweep
+from fleetbid.experiments.worker import worker_env
 from fleetbid.sim.types import ConfigError
 
 CONNECT_TIMEOUT_S = 10.0
@@ -79,7 +80,11 @@ def run_ray(address: str, max_retries: int = 2, timeout: float = CONNECT_TIMEOUT
             configure_logging=True,
         )
         try:
-            remote = ray.remote(num_cpus=1, max_retries=max_retries)(sweep.train_run)
+            remote = ray.remote(
+                num_cpus=1,
+                max_retries=max_retries,
+                runtime_env={"env_vars": worker_env()},  # XLA on one thread, as locally
+            )(sweep.train_run)
             refs = {remote.remote(t): t for t in tasks}
             while refs:
                 ready, _ = ray.wait(list(refs), num_returns=1)

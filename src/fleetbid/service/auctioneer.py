@@ -156,6 +156,40 @@ def _info(view: AuctionView, state: LiveState, k: int) -> protocol.TaskInfo:
 MATRICES = 50  # the last rounds whose full bid matrices are kept in memory (dashboard)
 
 
+@dataclass(frozen=True)
+class MatrixRecord:
+    """A round's bid matrices as kept in memory: NumPy arrays, a handful of objects a round.
+
+    Kept as nested Python lists (the API's ``RoundMatrix``), 50 rounds of 1000 robots are
+    ~100 000 lists the garbage collector walks at every full collection: 100-200 ms pauses in
+    the middle of dispatch rounds. The public model is built only when someone asks."""
+
+    id: int
+    t: int
+    dispatcher: str
+    bidding: str
+    robots: tuple[str, ...]
+    tasks: tuple[str, ...]
+    source: np.ndarray
+    bids: np.ndarray
+    kept: np.ndarray
+    winners: np.ndarray
+
+    def public(self) -> RoundMatrix:
+        return RoundMatrix.model_construct(
+            id=self.id,
+            t=self.t,
+            dispatcher=self.dispatcher,
+            bidding=self.bidding,
+            robots=list(self.robots),
+            tasks=list(self.tasks),
+            source=[str(x) for x in self.source.tolist()],
+            bids=self.bids.tolist(),
+            kept=self.kept.tolist(),
+            winners=[self.robots[j] if j >= 0 else None for j in self.winners.tolist()],
+        )
+
+
 def sub_view(view: AuctionView, rows: np.ndarray) -> AuctionView:
     """The view restricted to some agents (the robots the server bids for)."""
     return AuctionView(
@@ -190,7 +224,7 @@ class Auctioneer:
         # "mixed": robots that bid on board bid, the server bids for the rest;
         # "server": the server's dispatcher bids for every robot (on-board bids are not asked).
         self.bidding = "mixed"
-        self.matrices: deque[RoundMatrix] = deque(maxlen=MATRICES)
+        self.matrices: deque[MatrixRecord] = deque(maxlen=MATRICES)
 
     def set_bidder(self, dispatcher: str | None, policy: Path | None, bidding: str | None) -> None:
         """Switch the server-side bidder (a SPEC §5 rule or a policy folder) between rounds."""
@@ -207,9 +241,9 @@ class Auctioneer:
                 self.bidding = bidding
 
     def matrix(self, round_id: int) -> RoundMatrix | None:
-        for m in self.matrices:
+        for m in list(self.matrices):
             if m.id == round_id:
-                return m
+                return m.public()
         return None
 
     def start(self) -> None:
@@ -336,17 +370,17 @@ class Auctioneer:
             masked = mask_bids(view, bids)
             kept = apply_lookahead_rule(masked)
             self.matrices.append(
-                RoundMatrix(
+                MatrixRecord(
                     id=round_id,
-                    t=view.t,
+                    t=int(view.t),
                     dispatcher=fleet.bidder_name,
                     bidding=self.bidding,
-                    robots=state.robot_ids,
-                    tasks=state.task_ids,
-                    source=[str(x) for x in source.tolist()],
-                    bids=masked.tolist(),
-                    kept=kept.tolist(),
-                    winners=[state.robot_ids[j] if j >= 0 else None for j in winners.tolist()],
+                    robots=tuple(state.robot_ids),
+                    tasks=tuple(state.task_ids),
+                    source=source,
+                    bids=masked,
+                    kept=kept,
+                    winners=np.asarray(winners),
                 )
             )
             rows_j, rows_k = np.nonzero(kept)

@@ -45,7 +45,7 @@ import zmq
 
 from fleetbid.core.auction import apply_lookahead_rule
 from fleetbid.core.dispatchers import auction_bids, mask_bids
-from fleetbid.core.types import AuctionView
+from fleetbid.robot.receiver import announce_view
 from fleetbid.service import protocol
 from fleetbid.sim.types import ConfigError
 
@@ -310,23 +310,9 @@ class Fleet:
         ]
         if not bidders or not msg.tasks or self.push is None:
             return
-        a, k = len(bidders), len(msg.tasks)
         pos = [r.tasks[-1].end if r.tasks else r.cell for r in bidders]  # effective position
-        view = AuctionView(
-            grid=msg.grid,
-            t=msg.t,
-            queue_capacity=msg.queue,
-            agent_pos=np.asarray(pos, dtype=np.int64).reshape(a, 2),
-            agent_ability=np.asarray([r.ability for r in bidders], dtype=np.int64),
-            agent_held=np.asarray([len(r.tasks) for r in bidders], dtype=np.int64),
-            agent_eligible=np.ones(a, dtype=bool),
-            slot_valid=np.ones(k, dtype=bool),
-            task_start=np.asarray([t.start for t in msg.tasks], dtype=np.int64).reshape(k, 2),
-            task_end=np.asarray([t.end for t in msg.tasks], dtype=np.int64).reshape(k, 2),
-            task_ability=np.asarray([t.ability for t in msg.tasks], dtype=np.int64),
-            task_deadline=np.asarray([t.deadline for t in msg.tasks], dtype=np.int64),
-            task_create=np.asarray([t.create for t in msg.tasks], dtype=np.int64),
-            max_steps=msg.horizon,
+        view = announce_view(
+            msg, pos, [r.ability for r in bidders], [len(r.tasks) for r in bidders]
         )
         kept = apply_lookahead_rule(mask_bids(view, auction_bids(view, np.random.default_rng())))
         best = np.argmax(kept, axis=1)

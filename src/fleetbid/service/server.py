@@ -66,6 +66,17 @@ def build_server(settings: Settings) -> tuple[Any, Any]:
     return fleet, uvicorn.Server(config)
 
 
+def freeze_startup_heap() -> None:
+    """Move every object alive after start-up (modules, the app, the ORM's registries) out of
+    the garbage collector's sight (``gc.freeze``): full collections then walk only what the
+    running service allocates, instead of ~150 000 long-lived objects, and stop costing tens
+    of milliseconds in the middle of a dispatch round."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def serve(settings: Settings) -> None:
     """Run until interrupted; Ctrl-C (or SIGTERM) stops everything cleanly."""
     logging.basicConfig(
@@ -79,6 +90,7 @@ def serve(settings: Settings) -> None:
             settings.host,
         )
     fleet, server = build_server(settings)
+    freeze_startup_heap()
     try:
         with interrupt_on_sigterm():
             server.run()
@@ -101,6 +113,9 @@ class Background:
         family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
         sock = socket.socket(family, socket.SOCK_STREAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # Accepted connections inherit it: without it each response waited out the client's
+        # 40 ms delayed ACK (uvicorn sets it only on sockets it makes itself).
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         try:
             sock.bind((settings.host, settings.port))
         except OSError as exc:

@@ -139,7 +139,7 @@ class LiveFeed:
             "tasks": tasks,
             "auctioneer": fleet.auctioneer.public().model_dump(mode="json"),
             "rounds": [r.model_dump(mode="json") for r in rounds],
-            "matrices": [m.model_dump(mode="json") for m in reversed(matrices)],
+            "matrices": [m.public().model_dump(mode="json") for m in reversed(matrices)],
             "metrics": live_metrics(fleet).model_dump(mode="json"),
             "kpi": self.history[-1].model_dump(mode="json") if self.history else None,
         }
