@@ -13,9 +13,7 @@ What is compared, on the report preset (4A20T_K5_N0, the §6 features, MLP 15 �
 replay 1000, minibatch 64, one Adam step per environment step, ε-greedy per (agent, slot)):
 
 - ``jax``: :mod:`fleetbid.learn.dqn`, one compiled program per chunk of episodes; steady-state
-  environment steps per second after compilation, for 1 seed and for several seeds at once
-  (split over the CPU devices as ``fleetbid train --device cpu`` does: one device a core, each
-  running its share of the seeds vmapped; ``devices`` in the JSON);
+  environment steps per second after compilation, for 1 seed and for several seeds at once;
 - ``torch``: the same learner written the conventional way, as the report's Keras loop works: the
   PettingZoo ``ParallelEnv`` (over the reference simulator) stepped from Python, the network
   in PyTorch, one forward pass for the bids and one gradient step per environment step.
@@ -66,18 +64,19 @@ def jax_throughput(seeds: int, episodes: int) -> dict[str, Any]:
         "report", seeds=tuple(range(seeds)), chunk=chunk, learning_starts=64, val_episodes=0
     )
     trainer = dqn.make_trainer(cfg)
-    run = dqn.SeedParallel(trainer, seeds)  # as run_training: seeds split over the CPU devices
+    run = jax.jit(trainer.make_run(seeds))
     ts = dqn.init_states(cfg, trainer)
     insts = dqn.seeds_instances(cfg, 0, chunk)
     t0 = time.perf_counter()
-    ts, out = run(ts, insts)  # compiles; a warm-up chunk (fills the memory past learning_starts)
-    jax.block_until_ready(out)
+    compiled = run.lower(ts, insts).compile()
     compile_s = time.perf_counter() - t0
+    ts, out = compiled(ts, insts)  # warm-up chunk (fills the memory past learning_starts)
+    jax.block_until_ready(out)
     steps, updates, elapsed, best = 0, 0, 0.0, 0.0
     for first in range(chunk, chunk + episodes, chunk):
         insts = dqn.seeds_instances(cfg, first, chunk)
         t0 = time.perf_counter()
-        ts, out = run(ts, insts)
+        ts, out = compiled(ts, insts)
         jax.block_until_ready(out)
         dt = time.perf_counter() - t0
         n = int(np.asarray(out.env_steps).sum())
@@ -94,8 +93,7 @@ def jax_throughput(seeds: int, episodes: int) -> dict[str, Any]:
         "seconds": round(elapsed, 3),
         "steps_per_s": round(steps / elapsed, 1),
         "best_chunk_steps_per_s": round(best, 1),
-        "devices": len(run.devices),
-        "first_chunk_s_incl_compile": round(compile_s, 2),
+        "compile_s": round(compile_s, 2),
     }
 
 
@@ -234,7 +232,6 @@ def main() -> None:
         help="comma list of: mlp, cnn (report-preset wall times), throughput",
     )
     args = parser.parse_args()
-    dqn.select_device("cpu")  # as `fleetbid train`: one CPU device a core
     quick, parts = args.quick, set(args.parts.split(","))
     path = RESULTS / "train.json"
     payload: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}

@@ -378,7 +378,6 @@ def train(
         values.update(dqn.parse_overrides(overrides or []))
         cfg = _train_flags(lambda: dqn.make_config(preset, **values))
     used = dqn.select_device(device)
-    cfg = dqn.resolve_seed_programs(cfg)
     err.print(
         f"fleetbid train: scenario={cfg.run_name} preset={cfg.preset} network={cfg.network} "
         f"episodes={cfg.episodes} seeds={','.join(map(str, cfg.seeds))} device={used} "

@@ -229,30 +229,3 @@ def test_short_run__learns_to_beat_random_bidding_on_the_same_episodes(tmp_path:
     random = np.asarray(final.reward.sum(axis=-1)).reshape(10, 8).mean(axis=1)
     assert np.mean(learned) > np.mean(random) + 20
     assert np.mean(np.asarray(learned) > random) >= 0.7
-
-
-def test_seed_programs__split_seeds_give_each_seed_its_own_runs_numbers(tmp_path: Path) -> None:
-    """Seeds split into programs (one a CPU device where there are several; here they share
-    one) train exactly as each seed trained alone: the groups never interact."""
-    base = {**TINY, "val_episodes": 0}
-    split = dqn.make_config("report", **{**base, "seeds": (0, 1), "seed_programs": 2})
-    dqn.run_training(split, tmp_path / "split", log=lambda _m: None)
-    stored = json.loads((tmp_path / "split" / "config.json").read_text())
-    assert stored["seed_programs"] == 2
-    for seed in (0, 1):
-        alone = dqn.make_config("report", **{**base, "seeds": (seed,), "seed_programs": 1})
-        dqn.run_training(alone, tmp_path / f"alone{seed}", log=lambda _m: None)
-        assert _rows(tmp_path / "split" / f"seed_{seed}" / "metrics.csv") == _rows(
-            tmp_path / f"alone{seed}" / f"seed_{seed}" / "metrics.csv"
-        )
-        np.testing.assert_array_equal(
-            np.load(tmp_path / "split" / f"seed_{seed}" / "policy.npz")["W0"],
-            np.load(tmp_path / f"alone{seed}" / "policy.npz")["W0"],
-        )
-
-
-def test_seed_programs__auto_is_resolved_and_bad_counts_refused() -> None:
-    cfg = dqn.resolve_seed_programs(dqn.make_config("report", seeds=(0, 1, 2, 3)))
-    assert cfg.seed_programs >= 1 and 4 % cfg.seed_programs == 0
-    with pytest.raises(ConfigError, match="seed_programs"):
-        dqn.make_config("report", seeds=(0, 1, 2), seed_programs=2)

@@ -26,7 +26,6 @@ runs independent seeds side by side (``--seeds 0,1,2,3`` trains four runs in one
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses
 import json
@@ -86,12 +85,6 @@ class DQNConfig:
         True, "Same task set every episode, fresh initial positions (report §3.2.1)."
     )
     num_envs: int = _opt(1, "Episodes run side by side per seed; one update step serves all.")
-    seed_programs: int = _opt(
-        0,
-        "Compiled programs the seeds are split into, each vmapped over its share and run on its "
-        "own device (0: one per CPU core that divides the seed count; fixed in config.json at "
-        "the start, so a resumed run keeps it).",
-    )
     # the network
     network: str = _opt("mlp", "mlp (on the §6 features) or cnn (report's CNN on the grid).")
     hidden: tuple[int, ...] = _opt((64, 64), "MLP hidden widths.")
@@ -160,12 +153,6 @@ class DQNConfig:
             ("seeds", len(self.seeds) >= 1, "give at least one seed"),
             ("seeds", len(set(self.seeds)) == len(self.seeds), "a seed is listed twice"),
             ("num_envs", self.num_envs >= 1, f"must be >= 1, got {self.num_envs}"),
-            (
-                "seed_programs",
-                self.seed_programs >= 0
-                and (self.seed_programs == 0 or len(self.seeds) % self.seed_programs == 0),
-                f"must be 0 or divide the {len(self.seeds)} seeds, got {self.seed_programs}",
-            ),
             (
                 "network",
                 self.network in core_policy.ARCHITECTURES,
@@ -371,10 +358,6 @@ def select_device(name: str) -> str:
         raise ConfigError("--device", f"unknown device {name!r} (known: cpu, gpu, auto)")
     if name == "cpu":
         jax.config.update("jax_platforms", "cpu")  # before JAX starts: no GPU memory taken
-        # one CPU device a core, the seeds split over them (SeedParallel); a RuntimeError:
-        # JAX has started already (a test, a sweep worker's second run)
-        with contextlib.suppress(RuntimeError):
-            jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
         jax.config.update("jax_default_device", jax.devices("cpu")[0])  # after: still CPU
         return "cpu"
     try:
@@ -1053,62 +1036,6 @@ def make_trainer(config: DQNConfig) -> Trainer:
     return Trainer(init=init, make_run=make_run, update=update, spec=spec, params=params_env)
 
 
-def _tree_slice(tree: Any, lo: int, hi: int, device: Any) -> Any:
-    return jax.device_put(jax.tree_util.tree_map(lambda a: a[lo:hi], tree), device)
-
-
-class SeedParallel:
-    """``run(state, instances)`` over the seeds of a run, split into ``programs`` groups.
-
-    XLA's CPU backend runs one program on one core for networks this small, so with several
-    seeds and several CPU devices (one a core, :func:`select_device`) each group of seeds
-    (vmapped) runs on its own device at the same time; states and outputs are joined on the
-    first device. The groups are fixed by the configuration (``seed_programs``), not by the
-    machine: with fewer devices than groups, groups share devices and the numbers are the same.
-    """
-
-    def __init__(self, trainer: Trainer, seeds: int, programs: int = 1) -> None:
-        devices = jax.devices()
-        self.programs = programs
-        self.devices = [devices[i % len(devices)] for i in range(programs)]
-        self.per = seeds // programs
-        self.fn = jax.jit(trainer.make_run(self.per))
-
-    def __call__(self, ts: TrainState, insts: env.InstanceArrays) -> tuple[TrainState, EpisodeOut]:
-        if self.programs == 1:
-            return self.fn(ts, insts)
-        p = self.per
-        parts = [
-            self.fn(_tree_slice(ts, i * p, i * p + p, d), _tree_slice(insts, i * p, i * p + p, d))
-            for i, d in enumerate(self.devices)
-        ]
-        first = self.devices[0]
-
-        def join(*xs: Array) -> Array:
-            return jnp.concatenate([jax.device_put(x, first) for x in xs])
-
-        ts_out = jax.tree_util.tree_map(join, *[part[0] for part in parts])
-        out = jax.tree_util.tree_map(join, *[part[1] for part in parts])
-        return ts_out, out
-
-
-def resolve_seed_programs(config: DQNConfig) -> DQNConfig:
-    """The configuration with ``seed_programs = 0`` (auto) replaced by this machine's choice."""
-    if config.seed_programs:
-        return config
-    return dataclasses.replace(config, seed_programs=seed_programs(len(config.seeds)))
-
-
-def seed_programs(seeds: int) -> int:
-    """``seed_programs = 0`` resolved on this machine: the most CPU devices (at most the
-    platform's devices) that divide the seed count evenly; 1 on a GPU (one vmapped program
-    fills it better)."""
-    devices = jax.devices()
-    if devices[0].platform != "cpu":
-        return 1
-    return max(d for d in range(1, min(len(devices), seeds) + 1) if seeds % d == 0)
-
-
 def make_train(
     config: DQNConfig,
 ) -> Callable[[Array, env.InstanceArrays], tuple[TrainState, EpisodeOut]]:
@@ -1427,7 +1354,6 @@ def run_training(
     from fleetbid.learn.export import export_policy
 
     out.mkdir(parents=True, exist_ok=True)
-    config = resolve_seed_programs(config)
     (out / CONFIG).write_text(json.dumps(config.to_json(), indent=1) + "\n")
     trainer = make_trainer(config)
     ts = init_states(config, trainer)
@@ -1436,7 +1362,7 @@ def run_training(
     start = int(np.asarray(ts.episode)[0])
     if start > config.episodes:
         raise ConfigError("--episodes", f"the run in {out} already has {start} episodes")
-    run = SeedParallel(trainer, len(config.seeds), config.seed_programs)
+    run = jax.jit(trainer.make_run(len(config.seeds)))
     logs = RunLogs(out, config.seeds, keep_before=start if resume else None)
     t0 = time.perf_counter()
     steps_total = 0
@@ -1450,7 +1376,6 @@ def run_training(
         insts = seeds_instances(config, *bounds[0]) if bounds else None
         for i, (first, count) in enumerate(bounds):
             t_start = time.perf_counter() - t0
-            assert insts is not None
             new_ts, outs = run(done_ts, insts)  # dispatched: the host goes on meanwhile
             insts = seeds_instances(config, *bounds[i + 1]) if i + 1 < len(bounds) else None
             outs = jax.device_get(outs)
