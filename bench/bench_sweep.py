@@ -4,6 +4,7 @@ a 2-worker local Ray cluster, and whether batching seeds in one program beats on
     python bench/bench_sweep.py                      # the subset (below), both backends
     python bench/bench_sweep.py --subset full        # all 120 runs (hours on 2 cores)
     python bench/bench_sweep.py --parts local        # one backend only
+    python bench/bench_sweep.py --parts merging      # merged runs against one program a run
 
 Writes ``bench/results/sweep.json``.
 
@@ -12,12 +13,19 @@ takes longer than a benchmark session on 2 shared cores, so by default a represe
 is measured and the grid extrapolated from it: one run per (A, M) cell of the grid, at the middle
 of the K and N ranges (K = 10, N = 2), i.e. 6 runs that stand for the 20 runs of their cell. The
 extrapolation (20 × the runs' summed wall times over 2 workers) is labelled as such in the JSON;
-it assumes a cell's runs cost about what its K = 10, N = 2 run costs.
+it assumes a cell's runs cost about what its K = 10, N = 2 run costs. (The subset has one N per
+cell, so nothing is merged in it; ``--subset full`` merges the runs that differ only in N.)
+
+``merging``: 20 runs (4A, M ∈ {20, 1000}, K ∈ {1, 20}, N ∈ {0 … 4}) swept with ``--merge`` (4
+programs of 5 runs) and ``--no-merge`` (20 programs), one after the other in this run, and
+whether the two gave the same results table; once with 10 episodes a run (compilation
+dominates) and once with the preset's episodes (the report grid's runs).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -33,6 +41,7 @@ from fleetbid.experiments.sweep_ray import LocalCluster, run_ray
 
 TARGET_S = 30 * 60
 SUBSET = sweep.Grid(agents=(4, 10, 20), tasks=(20, 1000), lookahead=(10,), queue=(2,))
+MERGING = sweep.Grid(agents=(4,), tasks=(20, 1000), lookahead=(1, 20), queue=(0, 1, 2, 3, 4))
 
 
 def _load() -> list[float]:
@@ -56,6 +65,32 @@ def measure(plan: sweep.Plan, backend: Any, info: dict[str, Any]) -> dict[str, A
         "load_average_before": load_before,
         "load_average_after": _load(),
     }
+
+
+def merging(workers: int, folder: Path, episodes: int | None, grid: sweep.Grid) -> dict[str, Any]:
+    """``grid`` with and without merging, side by side in this run."""
+    out: dict[str, Any] = {"runs": [r.name for r in grid.runs()], "workers": workers}
+    out["episodes"] = episodes or "the preset's"
+    for label, merge in (("merged", True), ("one_program_a_run", False)):
+        plan = sweep.Plan(grid, "report", (0,), episodes, {}, folder / label, "bench", merge=merge)
+        res = measure(plan, sweep.run_local(workers), {"backend": "local", "merge": merge})
+        out[label] = {k: v for k, v in res.items() if k != "run_wall_s"}
+        # worker-seconds per (A, M, K) cell: a group's wall time is each member's wall_s
+        cells: dict[str, float] = {}
+        for name, wall in res["run_wall_s"].items():
+            cell = name.rsplit("_N", 1)[0]
+            share = 1 / len(grid.queue) if merge else 1.0
+            cells[cell] = round(cells.get(cell, 0.0) + (wall or 0.0) * share, 1)
+        out[label]["cell_worker_s"] = cells
+    out["cell_speedup"] = {
+        c: round(out["one_program_a_run"]["cell_worker_s"][c] / w, 2)
+        for c, w in out["merged"]["cell_worker_s"].items()
+    }
+    out["speedup"] = round(out["one_program_a_run"]["wall_s"] / out["merged"]["wall_s"], 2)
+    out["same_results"] = sweep.same_results(
+        sweep.read_results(folder / "merged"), sweep.read_results(folder / "one_program_a_run")
+    )
+    return out
 
 
 def batching(workers: int, episodes: int) -> dict[str, Any]:
@@ -94,7 +129,14 @@ def batching(workers: int, episodes: int) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--subset", choices=("mid", "full"), default="mid")
-    ap.add_argument("--parts", default="local,ray,batching")
+    ap.add_argument("--parts", default="local,ray,merging,batching")
+    ap.add_argument("--merging-episodes", choices=("both", "preset"), default="both")
+    ap.add_argument(
+        "--merging-agents", default="4", help="merging: the agent counts of its grid (4: MERGING)"
+    )
+    ap.add_argument(
+        "--no-merge", action="store_true", help="local and ray: one program a run (--no-merge)"
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--batching-episodes", type=int, default=200)
     ap.add_argument(
@@ -112,13 +154,23 @@ def main() -> None:
         "episodes": "the preset's: 1000 for 20-task runs, 50 for 1000-task runs",
         "target_s": TARGET_S,
         "note": "2-core machine: the load averages say what else ran",
+        "merge": not args.no_merge,
     }
     with tempfile.TemporaryDirectory() as tmp:
         d = args.keep or Path(tmp)
         for part in ("local", "ray"):
             if part not in parts:
                 continue
-            plan = sweep.Plan(grid, "report", (0,), None, {}, Path(d) / part, "bench")
+            plan = sweep.Plan(
+                grid,
+                "report",
+                (0,),
+                None,
+                {},
+                Path(d) / part,
+                "bench",
+                merge=not args.no_merge,
+            )
             if part == "local":
                 res = measure(plan, sweep.run_local(args.workers), {"backend": "local"})
                 res["workers"] = args.workers
@@ -143,6 +195,21 @@ def main() -> None:
             res["meets_target"] = bool(full <= TARGET_S)
             payload[part] = res
             print(json.dumps({part: res}, indent=1), flush=True)
+    if "merging" in parts:
+        agents = sweep.parse_list("--merging-agents", args.merging_agents)
+        grid = dataclasses.replace(MERGING, agents=agents)
+        old = (
+            json.loads((RESULTS / "sweep.json").read_text())
+            if (RESULTS / "sweep.json").is_file()
+            else {}
+        )
+        payload["merging"] = dict(old.get("merging", {}))  # other agent counts: kept
+        prefix = "" if agents == MERGING.agents else f"{','.join(map(str, agents))}A_"
+        lengths = (("short_runs_10_episodes", 10), ("preset_episodes", None))
+        for key, episodes in lengths if args.merging_episodes == "both" else lengths[1:]:
+            with tempfile.TemporaryDirectory() as tmp:
+                payload["merging"][prefix + key] = merging(args.workers, Path(tmp), episodes, grid)
+        print(json.dumps({"merging": payload["merging"]}, indent=1), flush=True)
     if "batching" in parts:
         payload["batching"] = batching(args.workers, args.batching_episodes)
         print(json.dumps({"batching": payload["batching"]}, indent=1), flush=True)
@@ -150,7 +217,7 @@ def main() -> None:
     if previous.is_file():  # the parts not run now keep their last figures, if of this grid
         old = json.loads(previous.read_text())
         if old.get("grid") == payload["grid"]:
-            for part in ("local", "ray", "batching"):
+            for part in ("local", "ray", "merging", "batching"):
                 if part not in parts and part in old:
                     payload[part] = {**old[part], "from_run": old.get("machine", {})}
     path = write_result("sweep", payload)

@@ -528,6 +528,13 @@ def sweep(
         int, typer.Option("--max-retries", help="Retries of a run whose worker dies.")
     ] = 2,
     device: Annotated[str, typer.Option("--device", help="cpu, gpu or auto.")] = "cpu",
+    merge: Annotated[
+        bool,
+        typer.Option(
+            "--merge/--no-merge",
+            help="Train the runs that differ only in N in one compiled program (faster).",
+        ),
+    ] = True,
     as_json: JsonFlag = False,
 ) -> None:
     """Train a grid of runs (SPEC §7), resumably, into DIR/runs/ and DIR/results.parquet."""
@@ -548,6 +555,7 @@ def sweep(
         max_retries=max_retries,
         device=device,
         console=err,
+        merge=merge,
     )
     failed = [r for r in result["runs"] if r["status"] != "done"]
     summary = {

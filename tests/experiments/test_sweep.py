@@ -13,9 +13,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -44,18 +44,6 @@ def swept(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as f:
         return list(csv.DictReader(f))
-
-
-def _same_but_wall_time(a: pa.Table, b: pa.Table) -> bool:
-    """Equal tables, NaN equal to NaN, ignoring the wall times."""
-    if a.column_names != b.column_names or a.num_rows != b.num_rows:
-        return False
-    for col in a.column_names:
-        if col != "wall_time_s":
-            x, y = a.column(col).to_numpy(), b.column(col).to_numpy()
-            if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
-                return False
-    return True
 
 
 # --------------------------------------------------------------------------- the grid
@@ -221,7 +209,7 @@ def test_sweep__resume_skips_finished_continues_partial_reports_crash(
     assert after.num_rows == 12 and "3A6T_K1_N1" not in set(after.column("run").to_pylist())
     # the resumed run continued exactly as the uninterrupted one
     keep = [r != "3A6T_K1_N1" for r in before.column("run").to_pylist()]
-    assert _same_but_wall_time(after, before.filter(keep))
+    assert sweep.same_results(after, before.filter(keep))
 
 
 def test_sweep__killed_sweep_continues_where_it_stopped(tmp_path: Path) -> None:
@@ -249,6 +237,121 @@ def test_sweep__killed_sweep_continues_where_it_stopped(tmp_path: Path) -> None:
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["runs"][0]["status"] == "done" and meta["runs"][0]["resumed_from"] >= 2
     assert [int(r["episode"]) for r in _rows(metrics)] == list(range(400))
+
+
+# --------------------------------------------------------------------------- merged runs
+
+# runs that differ only in N: one group of 3 runs × 2 seeds, 4 episodes in chunks of 2
+MERGED = ["--agents", "2", "--tasks", "6", "--lookahead", "2", "--queue", "0,1,2"]
+MERGED += ["--episodes", "4", "--set", "chunk=2", "--set", "val_episodes=0", "--seeds", "0,1"]
+MERGED_NAMES = [f"2A6T_K2_N{n}" for n in (0, 1, 2)]
+
+
+@pytest.fixture(scope="module")
+def merged(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("merged") / "m"
+    assert main(["sweep", *MERGED, "--out", str(out)]) == 0
+    return out
+
+
+def _same_run_files(a: Path, b: Path, seeds: tuple[int, ...]) -> None:
+    """Every seed's metrics (but the wall times) and tasks, and the policies, bit for bit."""
+    for s in seeds:
+        ra, rb = _rows(a / f"seed_{s}" / "metrics.csv"), _rows(b / f"seed_{s}" / "metrics.csv")
+        assert len(ra) == len(rb) > 0
+        for x, y in zip(ra, rb, strict=True):
+            assert {k: v for k, v in x.items() if k != "wall_time_s"} == {
+                k: v for k, v in y.items() if k != "wall_time_s"
+            }
+        assert (a / f"seed_{s}" / "tasks.csv").read_text() == (
+            b / f"seed_{s}" / "tasks.csv"
+        ).read_text()
+    for name in ("policy.npz", *(f"seed_{s}/policy.npz" for s in seeds)):
+        with np.load(a / name) as x, np.load(b / name) as y:
+            assert sorted(x.files) == sorted(y.files)
+            assert all(np.array_equal(x[k], y[k]) for k in x.files), name
+
+
+def test_sweep__runs_differing_in_n_share_a_program_and_equal_each_run_alone(
+    merged: Path, tmp_path: Path
+) -> None:
+    meta = json.loads((merged / "sweep.json").read_text())
+    assert meta["merge"] is True
+    assert [(r["name"], r["status"], r["group"]) for r in meta["runs"]] == [
+        (n, "done", "2A6T_K2_N[0,1,2]") for n in MERGED_NAMES
+    ]
+    for name in MERGED_NAMES:
+        summary = json.loads((merged / "runs" / name / dqn.SUMMARY).read_text())
+        assert summary["trained_with"] == MERGED_NAMES and summary["batched"] is True
+    # each run trained alone (the batched program of its own seeds) gives the same, bit for bit
+    for name in ("2A6T_K2_N0", "2A6T_K2_N2"):
+        cfg = dqn.load_config(merged / "runs" / name)
+        alone = tmp_path / name
+        dqn.run_group([cfg], [alone], log=lambda _m: None, batched=True)
+        _same_run_files(merged / "runs" / name, alone, cfg.seeds)
+    # the runs really differ (N is each run's own, not the group's largest)
+    results = pq.read_table(merged / "results.parquet")
+    assert results.num_rows == 3 * 2 * 4
+    assert sorted(set(results.column("queue").to_pylist())) == [0, 1, 2]
+
+
+def test_sweep__no_merge_trains_each_run_in_its_own_program(tmp_path: Path) -> None:
+    out = tmp_path / "n"
+    assert main(["sweep", *MERGED, "--no-merge", "--out", str(out)]) == 0
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["merge"] is False
+    assert [(r["status"], r["group"]) for r in meta["runs"]] == [("done", None)] * 3
+    summary = json.loads((out / "runs" / "2A6T_K2_N1" / dqn.SUMMARY).read_text())
+    assert summary["trained_with"] == ["2A6T_K2_N1"]
+
+
+def test_sweep__interrupted_group_resumes_as_the_straight_one(merged: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    cfgs = [dqn.load_config(merged / "runs" / n) for n in MERGED_NAMES]
+    folders = [out / "runs" / n for n in MERGED_NAMES]
+
+    def stop(report: dqn.ChunkReport) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):  # Ctrl-C after the group's first chunk
+        dqn.run_group(cfgs, folders, on_chunk=stop, log=lambda _m: None, batched=True)
+    for f in folders:
+        assert len(_rows(f / "seed_1" / "metrics.csv")) == 2 and (f / dqn.CHECKPOINT).is_file()
+    assert main(["sweep", *MERGED, "--out", str(out)]) == 0
+    meta = json.loads((out / "sweep.json").read_text())
+    assert [(r["status"], r["resumed_from"]) for r in meta["runs"]] == [("done", 2)] * 3
+    assert sweep.same_results(
+        pq.read_table(out / "results.parquet"), pq.read_table(merged / "results.parquet")
+    )
+
+
+def test_group_tasks__runs_differing_only_in_n_become_one_task_longest_first() -> None:
+    def task(
+        name: str, queue: int, cost: float, episodes: int = 10, k: int = 5
+    ) -> tuple[dict[str, Any], float]:
+        cfg = dqn.make_config("report", lookahead=k, queue=queue, episodes=episodes)
+        return {"name": name, "config": cfg.to_json(), "out": name, "resume": False}, cost
+
+    made = [
+        task("4A20T_K5_N2", 2, 1.0),
+        task("4A20T_K5_N0", 0, 1.0),
+        task("4A20T_K1_N0", 0, 0.5, k=1),
+    ]
+    made += [task("4A20T_K5_N1", 1, 5.0, episodes=11)]  # other episodes: another program
+    tasks = [{**t, "device": "cpu", "cost": c} for t, c in made]
+    grouped = sweep.group_tasks(tasks)
+    assert [t["name"] for t in grouped] == ["4A20T_K5_N1", "4A20T_K5_N[0,2]", "4A20T_K1_N0"]
+    assert [m["name"] for m in grouped[1]["members"]] == ["4A20T_K5_N0", "4A20T_K5_N2"]
+    assert grouped[1]["cost"] == 2.0 and grouped[1]["device"] == "cpu"
+    # a run alone is trained in the batched program all the same
+    assert grouped[0]["batched"] is True and grouped[2]["batched"] is True
+
+
+def test_run_group__refuses_runs_that_differ_in_more_than_n(tmp_path: Path) -> None:
+    a = dqn.make_config("report", agents=2, tasks=6, lookahead=2, queue=0, episodes=2)
+    b = dqn.make_config("report", agents=2, tasks=6, lookahead=1, queue=1, episodes=2)
+    with pytest.raises(ValueError, match="differ only in N"):
+        dqn.run_group([a, b], [tmp_path / "a", tmp_path / "b"], log=lambda _m: None)
 
 
 # --------------------------------------------------------------------------- bad input

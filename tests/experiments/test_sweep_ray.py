@@ -21,8 +21,9 @@ from fleetbid.cli import main
 from fleetbid.experiments.sweep_ray import LocalCluster
 
 REQUIRE = bool(os.environ.get("FLEETBID_REQUIRE_SERVICES"))
-# 1 × 1 × 2 × 1 = 2 tiny runs, one per Ray worker
-TINY = ["--agents", "2", "--tasks", "6", "--lookahead", "1,2", "--queue", "0"]
+# 1 × 1 × 2 × 2 = 4 tiny runs in 2 Ray tasks (the runs that differ only in N share one)
+TINY = ["--agents", "2", "--tasks", "6", "--lookahead", "1,2", "--queue", "0,1"]
+RUNS = ["2A6T_K1_N0", "2A6T_K1_N1", "2A6T_K2_N0", "2A6T_K2_N1"]
 TINY += ["--episodes", "4", "--set", "chunk=2", "--set", "val_episodes=0", "--seeds", "0,1"]
 
 
@@ -50,19 +51,17 @@ def test_sweep_ray__same_results_as_local(cluster: LocalCluster, tmp_path: Path)
     assert main(["sweep", *TINY, "--out", str(local)]) == 0
     meta = json.loads((on_ray / "sweep.json").read_text())
     assert meta["backend"] == "ray" and meta["address"] == cluster.address
-    assert [(r["name"], r["status"]) for r in meta["runs"]] == [
-        ("2A6T_K1_N0", "done"),
-        ("2A6T_K2_N0", "done"),
-    ]
+    assert [(r["name"], r["status"]) for r in meta["runs"]] == [(n, "done") for n in RUNS]
+    assert [r["group"] for r in meta["runs"]] == ["2A6T_K1_N[0,1]"] * 2 + ["2A6T_K2_N[0,1]"] * 2
     a, b = pq.read_table(on_ray / "results.parquet"), pq.read_table(local / "results.parquet")
-    assert a.num_rows == b.num_rows == 2 * 2 * 4  # runs × seeds × episodes
+    assert a.num_rows == b.num_rows == 4 * 2 * 4  # runs × seeds × episodes
     assert sorted(set(a.column("seed").to_pylist())) == [0, 1]
     assert a.column_names == b.column_names
     for col in a.column_names:  # bit for bit, every seed and metric (NaN: no loss yet)
         if col != "wall_time_s":
             x, y = a.column(col).to_numpy(), b.column(col).to_numpy()
             assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), col
-    for run in ("2A6T_K1_N0", "2A6T_K2_N0"):
+    for run in RUNS:
         for f in ("policy.npz", "seed_1/metrics.csv", "seed_0/tasks.csv", "checkpoint.npz"):
             assert (on_ray / "runs" / run / f).is_file()
         policy = "runs/" + run + "/policy.npz"

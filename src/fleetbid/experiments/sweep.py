@@ -13,9 +13,11 @@ this machine, the default) or :func:`fleetbid.experiments.sweep_ray.run_ray` (on
 run). Both run :func:`train_run`, so a run's results do not depend on the backend.
 
 What is batched: the seeds of a run are trained side by side in one compiled program (the
-trainer's seed ``vmap``); different runs go to different processes, one run per core. Runs that
-differ only in N are not merged into one program: the trainer compiles one environment shape
-and parameter set per run (``docs/sweeps.md``: the measurements, and what merging would need).
+trainer's seed ``vmap``), and so are the runs that differ only in N (``merge``, the default:
+:func:`fleetbid.learn.dqn.run_group`, one backend task per group; measured faster, see
+``docs/sweeps.md``); different tasks go to different processes, one per core. With ``merge``
+every run is trained in the batched program, even one alone, so a run's results do not depend
+on which runs share its program.
 """
 
 from __future__ import annotations
@@ -189,6 +191,7 @@ class Plan:
     overrides: dict[str, Any]  # further DQNConfig fields (``--set``)
     out: Path
     grid_source: str = "flags"
+    merge: bool = True  # runs that differ only in N train in one program
 
     def configs(self) -> list[tuple[RunSpec, Any]]:
         """Each run's :class:`~fleetbid.learn.dqn.DQNConfig` (bad values: ``ConfigError``)."""
@@ -298,41 +301,84 @@ def run_state(folder: Path, cfg: Any) -> str:
 _DEVICE: str | None = None
 
 
+def _start_episode(cfg: Any, out: Path, resume: bool) -> int:
+    """The episode a run continues from: its checkpoint's, or 0 (the folder is cleared) when
+    there is none or it is corrupt or foreign."""
+    from fleetbid.learn import dqn
+
+    if resume:
+        try:
+            like = dqn.abstract_states(cfg)
+            return int(dqn.load_checkpoint(out / dqn.CHECKPOINT, like).episode[0])
+        except ConfigError:  # a corrupt or foreign checkpoint: train this run again
+            pass
+    if out.is_dir():
+        shutil.rmtree(out)
+    return 0
+
+
 def train_run(task: dict[str, Any]) -> dict[str, Any]:
-    """Train (or resume) one run; what every backend runs, in its own process.
+    """Train (or resume) one run, or one group of runs; what every backend runs, in its own
+    process.
 
     ``task``: ``name``, ``config`` (``DQNConfig.to_json()``), ``out`` (the run folder),
-    ``resume`` (whether a checkpoint of this configuration is there) and ``device``. Returns
-    ``{"name", "status": "done" | "failed", "error", "wall_s", "resumed_from", "pid"}``; an
-    exception of the training is returned as a failed status, not raised.
+    ``resume`` (whether a checkpoint of this configuration is there), ``device`` and ``batched``
+    (train in the batched program even alone). Returns ``{"name", "status": "done" | "failed",
+    "error", "wall_s", "resumed_from", "pid"}``; an exception of the training is returned as a
+    failed status, not raised. A group task has ``members`` (run tasks) instead of a config:
+    runs that differ only in N, trained in one program (:func:`fleetbid.learn.dqn.run_group`;
+    members resumed from different episodes in one program each); its result has one result
+    per member under ``members``.
     """
     global _DEVICE
     t0 = time.perf_counter()
-    result: dict[str, Any] = {"name": task["name"], "status": "failed", "error": None}
-    result.update(wall_s=0.0, resumed_from=None, pid=os.getpid())
+    members = task.get("members") or [task]
+    results: list[dict[str, Any]] = []
+    for m in members:
+        results.append({"name": m["name"], "status": "failed", "error": None})
+        results[-1].update(wall_s=0.0, resumed_from=None, pid=os.getpid())
     try:
         from fleetbid.learn import dqn
 
         if _DEVICE is None:
             _DEVICE = dqn.select_device(task.get("device", "cpu"))
-        cfg = dqn.DQNConfig.from_json(task["config"])
-        out = Path(task["out"])
-        resume = bool(task.get("resume"))
-        if resume:
+        by_start: dict[int, list[int]] = {}
+        for i, m in enumerate(members):
+            cfg = dqn.DQNConfig.from_json(m["config"])
+            start = _start_episode(cfg, Path(m["out"]), bool(m.get("resume")))
+            results[i]["resumed_from"] = start if start > 0 else None
+            by_start.setdefault(start, []).append(i)
+        for start, idx in sorted(by_start.items()):
+            t1 = time.perf_counter()
             try:
-                like = dqn.abstract_states(cfg)
-                done = dqn.load_checkpoint(out / dqn.CHECKPOINT, like).episode
-                result["resumed_from"] = int(done[0])
-            except ConfigError:  # a corrupt or foreign checkpoint: train this run again
-                resume = False
-        if not resume and out.is_dir():
-            shutil.rmtree(out)
-        dqn.run_training(cfg, out, resume=resume, log=lambda _m: None)
-        result["status"] = "done"
+                dqn.run_group(
+                    [dqn.DQNConfig.from_json(members[i]["config"]) for i in idx],
+                    [Path(members[i]["out"]) for i in idx],
+                    resume=start > 0,
+                    log=lambda _m: None,
+                    batched=bool(task.get("batched")) or None,
+                )
+                for i in idx:
+                    results[i]["status"] = "done"
+            except Exception as exc:
+                for i in idx:
+                    results[i]["error"] = f"{type(exc).__name__}: {exc}"
+            for i in idx:
+                results[i]["wall_s"] = round(time.perf_counter() - t1, 3)
     except Exception as exc:
-        result["error"] = f"{type(exc).__name__}: {exc}"
-    result["wall_s"] = round(time.perf_counter() - t0, 3)
-    return result
+        for r in results:
+            r["error"] = r["error"] or f"{type(exc).__name__}: {exc}"
+    if "members" not in task:
+        results[0]["wall_s"] = round(time.perf_counter() - t0, 3)
+        return results[0]
+    return {
+        "name": task["name"],
+        "status": "done" if all(r["status"] == "done" for r in results) else "failed",
+        "error": next((r["error"] for r in results if r["error"]), None),
+        "wall_s": round(time.perf_counter() - t0, 3),
+        "pid": os.getpid(),
+        "members": results,
+    }
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -373,7 +419,7 @@ def run_local(workers: int, max_retries: int = 1) -> Backend:
                             if attempts[task["name"]] > max_retries:
                                 on_result(_crashed(task, f"worker process died ({exc})"))
                             else:
-                                todo.append({**task, "resume": _resumable(task)})
+                                todo.append(_resumable(task))
             except BaseException:
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
@@ -386,10 +432,42 @@ def _crashed(task: dict[str, Any], error: str) -> dict[str, Any]:
     return {"name": task["name"], "status": "failed", "error": error, "wall_s": 0.0}
 
 
-def _resumable(task: dict[str, Any]) -> bool:
+def _resumable(task: dict[str, Any]) -> dict[str, Any]:
+    """``task`` (a run or a group) with ``resume`` set where a checkpoint is now there."""
     from fleetbid.learn import dqn
 
-    return (Path(task["out"]) / dqn.CHECKPOINT).is_file()
+    if "members" in task:
+        return {**task, "members": [_resumable(m) for m in task["members"]]}
+    return {**task, "resume": (Path(task["out"]) / dqn.CHECKPOINT).is_file()}
+
+
+def group_tasks(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Merge the run tasks that differ only in N into group tasks (a run alone stays a run
+    task, marked ``batched``); longest first."""
+    from fleetbid.learn import dqn
+
+    groups: dict[str, list[dict[str, Any]]] = {}
+    out = []
+    for t in tasks:
+        key = dqn.mergeable_key(dqn.DQNConfig.from_json(t["config"]))
+        groups.setdefault(key, []).append(t)
+    for members in groups.values():
+        if len(members) == 1:
+            out.append({**members[0], "batched": True})
+            continue
+        members.sort(key=lambda m: m["config"]["queue"])
+        stem = members[0]["name"].rsplit("_N", 1)[0]
+        name = f"{stem}_N[{','.join(str(m['config']['queue']) for m in members)}]"
+        out.append(
+            {
+                "name": name,
+                "members": members,
+                "device": members[0]["device"],
+                "cost": sum(m["cost"] for m in members),  # (only orders the tasks)
+            }
+        )
+    out.sort(key=lambda t: -t["cost"])
+    return out
 
 
 def run_sweep(
@@ -438,6 +516,7 @@ def run_sweep(
         "episodes": plan.episodes,
         "overrides": dict(plan.overrides),
         **backend_info,
+        "merge": plan.merge,
         "started": _now(),
         "finished": None,
         "first_started": (old or {}).get("first_started") or (old or {}).get("started") or _now(),
@@ -480,11 +559,26 @@ def run_sweep(
     if progress is not None:
         progress(finished, total, "")
 
+    if plan.merge:
+        tasks = group_tasks(tasks)
+    group_of = {t["name"]: [m["name"] for m in t["members"]] for t in tasks if "members" in t}
+
     def on_result(res: dict[str, Any]) -> None:
+        if "members" in res:
+            for member in res["members"]:
+                on_run({**member, "group": res["name"]})
+        elif res["name"] in group_of:  # the whole group failed (its worker died)
+            for name in group_of[res["name"]]:
+                on_run({**res, "name": name})
+        else:
+            on_run(res)
+
+    def on_run(res: dict[str, Any]) -> None:
         nonlocal finished
         entry = runs[res["name"]]
         entry.update(status=res["status"], error=res.get("error"), wall_s=res.get("wall_s"))
         entry["resumed_from"] = res.get("resumed_from")
+        entry["group"] = res.get("group")  # the runs trained in one program with this one
         finished += 1
         _write_json(path, sweep)
         how = f"resumed from episode {res['resumed_from']}, " if res.get("resumed_from") else ""
@@ -498,10 +592,14 @@ def run_sweep(
             progress(finished, total, message)
 
     for t in tasks:
-        log(
-            f"run {t['name']}: episodes={t['config']['episodes']} "
-            f"seeds={','.join(map(str, plan.seeds))}" + (" (resume)" if t["resume"] else "")
-        )
+        for m in t.get("members") or [t]:
+            group = f" (one program: {t['name']})" if "members" in t else ""
+            log(
+                f"run {m['name']}: episodes={m['config']['episodes']} "
+                f"seeds={','.join(map(str, plan.seeds))}"
+                + (" (resume)" if m["resume"] else "")
+                + group
+            )
     if tasks:
         backend(tasks, on_result)
     table = write_results(plan.out, configs)
@@ -580,6 +678,21 @@ def write_results(out: Path, configs: Sequence[tuple[RunSpec, Any]]) -> Any:
     return table
 
 
+def same_results(a: Any, b: Any, ignore: Sequence[str] = ("wall_time_s",)) -> bool:
+    """Two results tables (Arrow) hold the same values, NaN equal to NaN, the ``ignore``
+    columns (the wall times: they differ between any two runs) aside."""
+    import numpy as np
+
+    if a.column_names != b.column_names or a.num_rows != b.num_rows:
+        return False
+    for col in a.column_names:
+        if col not in ignore:
+            x, y = a.column(col).to_numpy(), b.column(col).to_numpy()
+            if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
+                return False
+    return True
+
+
 def read_results(out: Path) -> Any:
     """``DIR/results.parquet`` as an Arrow table."""
     import pyarrow.parquet as pq
@@ -605,6 +718,7 @@ def command(
     max_retries: int,
     device: str,
     console: Any,
+    merge: bool = True,
 ) -> dict[str, Any]:
     """``fleetbid sweep``: parse the flags, run the sweep with a Rich progress bar on
     ``console`` (plain lines when it is not a terminal), return ``sweep.json``'s object."""
@@ -637,6 +751,7 @@ def command(
         overrides=dqn.parse_overrides(list(overrides)),
         out=out,
         grid_source=grid if grid is not None else "flags",
+        merge=merge,
     )
     if preset not in dqn.PRESETS:
         raise ConfigError(

@@ -742,7 +742,7 @@ class Trainer(NamedTuple):
     """The pieces: ``init(key)`` for one seed and ``make_run(seeds)`` (see there)."""
 
     init: Callable[[Array], TrainState]
-    make_run: Callable[[int | None], Callable[..., tuple[TrainState, EpisodeOut]]]
+    make_run: Callable[..., Callable[..., tuple[TrainState, EpisodeOut]]]
     update: Callable[[Learner, Array, Array], tuple[Learner, Array, Array]]  # one gradient step
     spec: nets.NetSpec
     params: env.EnvParams
@@ -755,14 +755,21 @@ def make_optimizer(config: DQNConfig) -> optax.GradientTransformation:
     return adam
 
 
-def env_shape(config: DQNConfig) -> env.EnvShape:
-    return env.EnvShape(config.agents, config.tasks, config.lookahead, config.queue)
+def env_shape(config: DQNConfig, queue_max: int | None = None) -> env.EnvShape:
+    """The padded shape of ``config``'s episodes; ``queue_max``: queues padded to that N
+    (runs that differ only in N share one program)."""
+    queue = config.queue if queue_max is None else max(config.queue, queue_max)
+    return env.EnvShape(config.agents, config.tasks, config.lookahead, queue)
 
 
-def make_trainer(config: DQNConfig) -> Trainer:
-    """Build ``init`` and ``run`` for one seed; ``jax.jit(jax.vmap(run))`` runs many seeds."""
+def make_trainer(config: DQNConfig, queue_max: int | None = None) -> Trainer:
+    """Build ``init`` and ``run`` for one seed; ``jax.jit(jax.vmap(run))`` runs many seeds.
+
+    ``queue_max`` pads the agents' queues to that N, so that runs of ``config`` with any
+    N <= ``queue_max`` (given per member to ``run``) train in one program.
+    """
     spec = config.net_spec()
-    shape = env_shape(config)
+    shape = env_shape(config, queue_max)
     cfg = config.env_config()
     params_env = env.make_params(shape, cfg.lookahead, cfg.queue, cfg.horizon)
     n_envs, n_agents, k, n_feat = (
@@ -879,8 +886,9 @@ def make_trainer(config: DQNConfig) -> Trainer:
     reset_all = jax.vmap(env.reset, in_axes=(0, None))
     step_all = jax.vmap(env.step)
 
-    def start(ts: TrainState, inst: env.InstanceArrays) -> Carry:
-        """Reset ``E`` episodes; copy the target network every ``target_update_episodes``."""
+    def start(ts: TrainState, inst: env.InstanceArrays, queue: Array | None) -> Carry:
+        """Reset ``E`` episodes (queues of ``queue`` tasks, the config's N if ``None``); copy
+        the target network every ``target_update_episodes``."""
         if config.target_update_episodes > 0:
             copy = ts.episode % config.target_update_episodes == 0
             target = jax.tree_util.tree_map(
@@ -898,7 +906,8 @@ def make_trainer(config: DQNConfig) -> Trainer:
 
                 rows = lax.cond(copy, refresh, lambda r: r, ts.replay.rows)
                 ts = dataclasses.replace(ts, replay=dataclasses.replace(ts.replay, rows=rows))
-        s = reset_all(inst, params_env)
+        p = params_env if queue is None else dataclasses.replace(params_env, queue=queue)
+        s = reset_all(inst, p)
         obs, ok = observe_all(s)
         pending = Pending(
             obs=jnp.zeros((n_envs, n_agents, n_feat), jnp.float32),
@@ -996,16 +1005,22 @@ def make_trainer(config: DQNConfig) -> Trainer:
             env_steps=c.env_steps,
         )
 
-    def make_run(seeds: int | None) -> Callable[..., tuple[TrainState, EpisodeOut]]:
-        """``run(state, instances)`` over a chunk: instances ``(C, E, …)`` for one seed
-        (``seeds=None``) or ``(S, C, E, …)`` with a state for ``S`` seeds.
+    def make_run(
+        seeds: int | None, batched: bool = False
+    ) -> Callable[..., tuple[TrainState, EpisodeOut]]:
+        """``run(state, instances, queues=None)`` over a chunk: instances ``(C, E, …)`` for one
+        seed (``seeds=None``) or ``(S, C, E, …)`` with a state for ``S`` members (seeds, or
+        runs that differ only in N: ``queues`` ``(S,)`` int32 gives each member's N).
 
-        The step loop sits outside the seed ``vmap`` (it runs until every seed's episodes
+        The step loop sits outside the seed ``vmap`` (it runs until every member's episodes
         have ended), so that the batched loop does not select between old and new replay
-        memories every step; with one seed no ``vmap`` is used at all, as XLA's CPU backend
-        runs batched matrix products (batch size 1 included) about twice slower than plain ones.
+        memories every step; with one seed no ``vmap`` is used at all (unless ``batched``), as
+        XLA's CPU backend runs batched matrix products (batch size 1 included) about twice
+        slower than plain ones. The batched program gives a member the same result whatever
+        the other members are (bit for bit); the plain one can differ from it in the last
+        bits of the float32 arithmetic.
         """
-        if seeds is None or seeds == 1:
+        if seeds is None or (seeds == 1 and not batched):
             smap: Callable[[Callable[..., Any]], Callable[..., Any]] = lambda f: f  # noqa: E731
         else:
             smap = jax.vmap
@@ -1016,19 +1031,29 @@ def make_trainer(config: DQNConfig) -> Trainer:
         def expand(x: Any) -> Any:
             return jax.tree_util.tree_map(lambda a: a[None], x)
 
-        def episode(ts: TrainState, inst: env.InstanceArrays) -> tuple[TrainState, EpisodeOut]:
-            c = smap(start)(ts, inst)
+        def episode(
+            ts: TrainState, inst: env.InstanceArrays, queue: Array | None
+        ) -> tuple[TrainState, EpisodeOut]:
+            c = smap(start)(ts, inst, queue)
             c = lax.while_loop(lambda c: ~c.env.done.all(), lambda c: body(c, smap), c)
             return smap(finish)(c)
 
-        def run(ts: TrainState, insts: env.InstanceArrays) -> tuple[TrainState, EpisodeOut]:
+        def run(
+            ts: TrainState, insts: env.InstanceArrays, queues: Array | None = None
+        ) -> tuple[TrainState, EpisodeOut]:
+            plain = seeds == 1 and not batched
+            queue = queues[0] if plain and queues is not None else queues
+
+            def play(ts: TrainState, inst: env.InstanceArrays) -> tuple[TrainState, EpisodeOut]:
+                return episode(ts, inst, queue)
+
             if seeds is None:
-                return lax.scan(episode, ts, insts)
-            if seeds == 1:
-                ts, out = lax.scan(episode, squeeze(ts), squeeze(insts))
+                return lax.scan(play, ts, insts)
+            if plain:
+                ts, out = lax.scan(play, squeeze(ts), squeeze(insts))
                 return expand(ts), expand(out)
             per_episode = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), insts)
-            ts, out = lax.scan(episode, ts, per_episode)  # out: (C, S, …)
+            ts, out = lax.scan(play, ts, per_episode)  # out: (C, S, …)
             return ts, jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), out)
 
         return run
@@ -1351,95 +1376,176 @@ def run_training(
     A ``KeyboardInterrupt`` writes the checkpoint of the last finished chunk before it is
     re-raised, so ``resume=True`` continues the run exactly.
     """
+    return run_group([config], [out], resume=resume, on_chunk=on_chunk, log=log)[0]
+
+
+def mergeable_key(config: DQNConfig) -> str:
+    """Runs with equal keys differ at most in N: :func:`run_group` trains them together."""
+    data = config.to_json()
+    data.pop("queue")
+    return json.dumps(data, sort_keys=True)
+
+
+def _members(tree: Any, lo: int, hi: int) -> Any:
+    return jax.tree_util.tree_map(lambda x: x[lo:hi], tree)
+
+
+def _concat(trees: Sequence[Any]) -> Any:
+    if len(trees) == 1:
+        return trees[0]
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *trees)
+
+
+def run_group(
+    configs: Sequence[DQNConfig],
+    outs: Sequence[Path],
+    resume: bool = False,
+    on_chunk: Callable[[ChunkReport], None] | None = None,
+    log: Callable[[str], None] = print,
+    batched: bool | None = None,
+) -> list[dict[str, Any]]:
+    """Train runs that differ only in N (:func:`mergeable_key`) in one compiled program, each
+    into its own folder exactly as :func:`run_training` does (logs, checkpoint, policy,
+    summary); returns their summaries.
+
+    The program's members are every run's seeds; queues are padded to the largest N. With
+    ``resume`` every run continues from its checkpoint (all at the same episode). ``batched``
+    (default: more than one member) runs even a single member in the batched program, whose
+    result does not depend on the other members (see :meth:`Trainer.make_run`).
+    """
     from fleetbid.learn.export import export_policy
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / CONFIG).write_text(json.dumps(config.to_json(), indent=1) + "\n")
-    trainer = make_trainer(config)
-    ts = init_states(config, trainer)
+    if not configs or len(configs) != len(outs):
+        raise ValueError("run_group needs one output folder per configuration")
+    keys = {mergeable_key(c) for c in configs}
+    if len(keys) > 1:
+        raise ValueError("run_group trains runs that differ only in N (queue) together")
+    first_config = configs[0]
+    queue_max = max(c.queue for c in configs)
+    trainer = make_trainer(first_config, queue_max)
+    sizes = [len(c.seeds) for c in configs]
+    bounds_m = [(sum(sizes[:i]), sum(sizes[: i + 1])) for i in range(len(configs))]
+    members = sum(sizes)
+    for config, out in zip(configs, outs, strict=True):
+        out.mkdir(parents=True, exist_ok=True)
+        (out / CONFIG).write_text(json.dumps(config.to_json(), indent=1) + "\n")
+    states = [init_states(c, trainer) for c in configs]
     if resume:
-        ts = load_checkpoint(out / CHECKPOINT, ts)
-    start = int(np.asarray(ts.episode)[0])
-    if start > config.episodes:
-        raise ConfigError("--episodes", f"the run in {out} already has {start} episodes")
-    run = jax.jit(trainer.make_run(len(config.seeds)))
-    logs = RunLogs(out, config.seeds, keep_before=start if resume else None)
-    t0 = time.perf_counter()
-    steps_total = 0
-    log(f"training from episode {start} to {config.episodes}")
-    bounds = [
-        (first, min(config.chunk, config.episodes - first))
-        for first in range(start, config.episodes, config.chunk)
+        states = [load_checkpoint(o / CHECKPOINT, t) for o, t in zip(outs, states, strict=True)]
+    starts = {int(np.asarray(t.episode)[0]) for t in states}
+    if len(starts) > 1:
+        raise ConfigError("--resume", f"the runs of one group are at different episodes {starts}")
+    start = starts.pop()
+    episodes = first_config.episodes
+    if start > episodes:
+        raise ConfigError("--episodes", f"the run in {outs[0]} already has {start} episodes")
+    queues = jnp.asarray(np.repeat([c.queue for c in configs], sizes).astype(np.int32))
+    batched = members > 1 if batched is None else batched
+    run = jax.jit(trainer.make_run(members, batched=batched))
+    logs = [
+        RunLogs(o, c.seeds, keep_before=start if resume else None)
+        for c, o in zip(configs, outs, strict=True)
     ]
-    done_ts = ts
+    t0 = time.perf_counter()
+    steps_total = [0] * len(configs)
+    log(f"training from episode {start} to {episodes}")
+    chunk = first_config.chunk
+    bounds = [(first, min(chunk, episodes - first)) for first in range(start, episodes, chunk)]
+    done_ts = _concat(states)
+
+    def instances(first: int, count: int) -> env.InstanceArrays:
+        return _concat([seeds_instances(c, first, count) for c in configs])
+
+    def checkpoint() -> None:
+        for out, (lo, hi) in zip(outs, bounds_m, strict=True):
+            save_checkpoint(out / CHECKPOINT, _members(done_ts, lo, hi))
+
     try:
-        insts = seeds_instances(config, *bounds[0]) if bounds else None
+        insts = instances(*bounds[0]) if bounds else None
         for i, (first, count) in enumerate(bounds):
             t_start = time.perf_counter() - t0
-            new_ts, outs = run(done_ts, insts)  # dispatched: the host goes on meanwhile
-            insts = seeds_instances(config, *bounds[i + 1]) if i + 1 < len(bounds) else None
-            outs = jax.device_get(outs)
-            last = log_chunk(logs, config, outs, first, (t_start, time.perf_counter() - t0))
-            steps_total += int(np.asarray(outs.env_steps).sum())
+            new_ts, chunk_out = run(done_ts, insts, queues)  # dispatched: the host goes on
+            insts = instances(*bounds[i + 1]) if i + 1 < len(bounds) else None
+            chunk_out = jax.device_get(chunk_out)
+            times = (t_start, time.perf_counter() - t0)
+            last = []
+            for r, (lo, hi) in enumerate(bounds_m):
+                part = _members(chunk_out, lo, hi)
+                last += log_chunk(logs[r], configs[r], part, first, times)
+                steps_total[r] += int(np.asarray(part.env_steps).sum())
             done_ts = new_ts
-            if (i + 1) % config.checkpoint_every == 0 or i + 1 == len(bounds):
-                save_checkpoint(out / CHECKPOINT, done_ts)
+            if (i + 1) % first_config.checkpoint_every == 0 or i + 1 == len(bounds):
+                checkpoint()
             if on_chunk is not None:
                 on_chunk(
                     ChunkReport(
                         episode=first + count,
-                        total=config.episodes,
+                        total=episodes,
                         reward=_nan_mean([r["reward"] for r in last]),
                         epsilon=_nan_mean([r["epsilon"] for r in last]),
                         leadtime=_nan_mean([r["leadtime_mean"] for r in last]),
                     )
                 )
     except KeyboardInterrupt:
-        save_checkpoint(out / CHECKPOINT, done_ts)
-        logs.close()
-        log(
-            f"interrupted: checkpoint at episode {int(np.asarray(done_ts.episode)[0])} in "
-            f"{out / CHECKPOINT}; continue with: fleetbid train --resume {out}"
-        )
+        checkpoint()
+        for lg in logs:
+            lg.close()
+        done = int(np.asarray(done_ts.episode)[0])
+        for out in outs:
+            log(
+                f"interrupted: checkpoint at episode {done} in {out / CHECKPOINT}; "
+                f"continue with: fleetbid train --resume {out}"
+            )
         raise
-    logs.close()
+    for lg in logs:
+        lg.close()
     wall = time.perf_counter() - t0
     spec = trainer.spec
-    params = jax.device_get(done_ts.params)
-    val = validate(config, spec, done_ts.params) if config.val_episodes > 0 else []
-    best = int(np.argmin([v["leadtime_mean"] for v in val])) if val else 0
-    for si, s in enumerate(config.seeds):
+    names = [c.run_name for c in configs]
+    summaries = []
+    for r, (config, out) in enumerate(zip(configs, outs, strict=True)):
+        lo, hi = bounds_m[r]
+        member_params = _members(done_ts.params, lo, hi)
+        params = jax.device_get(member_params)
+        val = validate(config, spec, member_params) if config.val_episodes > 0 else []
+        best = int(np.argmin([v["leadtime_mean"] for v in val])) if val else 0
+        for si, s in enumerate(config.seeds):
+            export_policy(
+                out / f"seed_{s}",
+                spec,
+                jax.tree_util.tree_map(lambda x, i=si: np.asarray(x[i]), params),
+                config,
+            )
         export_policy(
-            out / f"seed_{s}",
-            spec,
-            jax.tree_util.tree_map(lambda x, i=si: np.asarray(x[i]), params),
-            config,
+            out, spec, jax.tree_util.tree_map(lambda x, b=best: np.asarray(x[b]), params), config
         )
-    export_policy(out, spec, jax.tree_util.tree_map(lambda x: np.asarray(x[best]), params), config)
-    tail = max(1, config.episodes // 10)
-    training = []
-    for d in logs.dirs:
-        with (d / "metrics.csv").open(newline="") as f:
-            rows = list(csv.DictReader(f))[-tail:]
-        training.append({m: _nan_mean([float(r[m]) for r in rows]) for m in METRICS})
-    summary = {
-        "scenario": config.run_name,
-        "preset": config.preset,
-        "network": config.network,
-        "episodes": config.episodes,
-        "seeds": list(config.seeds),
-        "out": str(out),
-        "wall_s": wall,
-        "env_steps": steps_total,
-        "env_steps_per_s": steps_total / wall if wall > 0 else math.nan,
-        "validation": [{"seed": s, **v} for s, v in zip(config.seeds, val, strict=False)],
-        "training_last_10pct": [
-            {"seed": s, **v} for s, v in zip(config.seeds, training, strict=True)
-        ],
-        "policy_seed": config.seeds[best],
-    }
-    (out / SUMMARY).write_text(json.dumps(summary, indent=1, allow_nan=True) + "\n")
-    return summary
+        tail = max(1, config.episodes // 10)
+        training = []
+        for d in logs[r].dirs:
+            with (d / "metrics.csv").open(newline="") as f:
+                rows = list(csv.DictReader(f))[-tail:]
+            training.append({m: _nan_mean([float(row[m]) for row in rows]) for m in METRICS})
+        summary = {
+            "scenario": config.run_name,
+            "preset": config.preset,
+            "network": config.network,
+            "episodes": config.episodes,
+            "seeds": list(config.seeds),
+            "out": str(out),
+            "wall_s": wall,
+            "env_steps": steps_total[r],
+            "env_steps_per_s": steps_total[r] / wall if wall > 0 else math.nan,
+            "validation": [{"seed": s, **v} for s, v in zip(config.seeds, val, strict=False)],
+            "training_last_10pct": [
+                {"seed": s, **v} for s, v in zip(config.seeds, training, strict=True)
+            ],
+            "policy_seed": config.seeds[best],
+            "trained_with": names,  # the runs of the one program (wall_s is the program's)
+            "batched": batched,
+        }
+        (out / SUMMARY).write_text(json.dumps(summary, indent=1, allow_nan=True) + "\n")
+        summaries.append(summary)
+    return summaries
 
 
 def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
