@@ -54,47 +54,58 @@ def report_wall_time(network: str, episodes: int) -> dict[str, Any]:
     }
 
 
-def jax_throughput(seeds: int, episodes: int) -> dict[str, Any]:
-    """Steady-state environment steps per second of the compiled trainer (after compiling).
+class JaxMeter:
+    """The compiled trainer for ``seeds`` seeds, compiled once and measured in rounds: each
+    :meth:`measure` trains on from where the last one stopped and returns the steady-state
+    environment steps per second of its chunks (after compilation and a warm-up chunk).
 
     ``learning_starts`` is lowered to 64 so that every measured step makes its gradient step.
     """
-    chunk = 10
-    cfg = dqn.make_config(
-        "report", seeds=tuple(range(seeds)), chunk=chunk, learning_starts=64, val_episodes=0
-    )
-    trainer = dqn.make_trainer(cfg)
-    run = jax.jit(trainer.make_run(seeds))
-    ts = dqn.init_states(cfg, trainer)
-    insts = dqn.seeds_instances(cfg, 0, chunk)
-    t0 = time.perf_counter()
-    compiled = run.lower(ts, insts).compile()
-    compile_s = time.perf_counter() - t0
-    ts, out = compiled(ts, insts)  # warm-up chunk (fills the memory past learning_starts)
-    jax.block_until_ready(out)
-    steps, updates, elapsed, best = 0, 0, 0.0, 0.0
-    for first in range(chunk, chunk + episodes, chunk):
-        insts = dqn.seeds_instances(cfg, first, chunk)
-        t0 = time.perf_counter()
-        ts, out = compiled(ts, insts)
-        jax.block_until_ready(out)
-        dt = time.perf_counter() - t0
-        n = int(np.asarray(out.env_steps).sum())
-        steps, updates, elapsed = (
-            steps + n,
-            updates + int(np.asarray(out.updates).sum()),
-            elapsed + dt,
+
+    CHUNK = 10
+
+    def __init__(self, seeds: int) -> None:
+        cfg = dqn.make_config(
+            "report",
+            seeds=tuple(range(seeds)),
+            chunk=self.CHUNK,
+            learning_starts=64,
+            val_episodes=0,
         )
-        best = max(best, n / dt)
-    return {
-        "seeds": seeds,
-        "env_steps": steps,
-        "updates_per_env_step": round(updates / steps, 3),
-        "seconds": round(elapsed, 3),
-        "steps_per_s": round(steps / elapsed, 1),
-        "best_chunk_steps_per_s": round(best, 1),
-        "compile_s": round(compile_s, 2),
-    }
+        self.cfg, self.seeds = cfg, seeds
+        trainer = dqn.make_trainer(cfg)
+        run = jax.jit(trainer.make_run(seeds))
+        self.ts = dqn.init_states(cfg, trainer)
+        insts = dqn.seeds_instances(cfg, 0, self.CHUNK)
+        t0 = time.perf_counter()
+        self.compiled = run.lower(self.ts, insts).compile()
+        self.compile_s = time.perf_counter() - t0
+        self.ts, out = self.compiled(self.ts, insts)  # warm-up (fills the memory)
+        jax.block_until_ready(out)
+        self.first = self.CHUNK
+        self.updates = self.steps = 0
+
+    def measure(self, episodes: int) -> dict[str, Any]:
+        steps, elapsed, rates = 0, 0.0, []
+        for _ in range(0, episodes, self.CHUNK):
+            insts = dqn.seeds_instances(self.cfg, self.first, self.CHUNK)
+            t0 = time.perf_counter()
+            self.ts, out = self.compiled(self.ts, insts)
+            jax.block_until_ready(out)
+            dt = time.perf_counter() - t0
+            n = int(np.asarray(out.env_steps).sum())
+            self.updates += int(np.asarray(out.updates).sum())
+            self.steps += n
+            steps, elapsed = steps + n, elapsed + dt
+            rates.append(n / dt)
+            self.first += self.CHUNK
+        return {
+            "seeds": self.seeds,
+            "env_steps": steps,
+            "seconds": round(elapsed, 3),
+            "steps_per_s": round(steps / elapsed, 1),
+            "median_chunk_steps_per_s": round(float(np.median(rates)), 1),
+        }
 
 
 def torch_throughput(steps: int, threads: int, per_decision: bool = False) -> dict[str, Any] | None:
@@ -223,6 +234,80 @@ def torch_throughput(steps: int, threads: int, per_decision: bool = False) -> di
     }
 
 
+def throughput(quick: bool, rounds: int) -> dict[str, Any]:
+    """The compiled trainer against the PyTorch loop, interleaved: ``rounds`` rounds, each
+    measuring the PyTorch loop and then every seed count of the trainer; the ratios are taken
+    within a round (the same minute of the machine) and their median is the figure quoted."""
+    n_torch = 500 if quick else 2000
+    episodes = 20 if quick else 40
+    torch_rows = [torch_throughput(n_torch, t) for t in (1, 2)]
+    print(f"torch loop (1 and 2 threads): {torch_rows}", flush=True)
+    if all(r is None for r in torch_rows):
+        return {"torch": None, "note": "PyTorch is not installed (pip install -e '.[bench]')"}
+    # the baseline is the faster of the two (1 thread, for a network this small)
+    threads = max((r for r in torch_rows if r is not None), key=lambda r: r["steps_per_s"])
+    best_threads = int(threads["torch_threads"])
+    meters = {s: JaxMeter(s) for s in (1, 2, 4, 8)}
+    per_round: list[dict[str, Any]] = []
+    for r in range(rounds):
+        base = torch_throughput(n_torch, best_threads)
+        literal = torch_throughput(n_torch // 3, best_threads, per_decision=True)
+        assert base is not None and literal is not None
+        jax_rows = [m.measure(episodes) for m in meters.values()]
+        row = {
+            "round": r,
+            "torch": base,
+            "torch_per_decision": literal,
+            "jax": jax_rows,
+            "ratio_vs_torch": {
+                str(j["seeds"]): round(j["steps_per_s"] / base["steps_per_s"], 2) for j in jax_rows
+            },
+            "ratio_vs_torch_per_decision": {
+                str(j["seeds"]): round(j["steps_per_s"] / literal["steps_per_s"], 2)
+                for j in jax_rows
+            },
+        }
+        print(f"round {r}: {json.dumps(row)}", flush=True)
+        per_round.append(row)
+
+    def median(values: list[float]) -> float:
+        return round(float(np.median(values)), 1)
+
+    seeds = [str(s) for s in meters]
+    out: dict[str, Any] = {
+        "method": (
+            f"{rounds} rounds; each: the PyTorch loop ({n_torch} steps, {best_threads} thread(s), "
+            f"the faster of 1 and 2), the per-decision loop ({n_torch // 3} steps), then the "
+            f"compiled trainer for 1, 2, 4, 8 seeds ({episodes} episodes each, compiled once, "
+            "after a warm-up chunk); ratios within a round, medians over rounds"
+        ),
+        "torch_threads_compared": torch_rows,
+        "rounds": per_round,
+        "torch": {"steps_per_s": median([r["torch"]["steps_per_s"] for r in per_round])},
+        "torch_per_decision": {
+            "steps_per_s": median([r["torch_per_decision"]["steps_per_s"] for r in per_round])
+        },
+        "jax": [
+            {
+                "seeds": int(s),
+                "steps_per_s": median(
+                    [j["steps_per_s"] for r in per_round for j in r["jax"] if str(j["seeds"]) == s]
+                ),
+                "compile_s": round(meters[int(s)].compile_s, 2),
+                "updates_per_env_step": round(meters[int(s)].updates / meters[int(s)].steps, 3),
+            }
+            for s in seeds
+        ],
+        "ratio_vs_torch": {s: median([r["ratio_vs_torch"][s] for r in per_round]) for s in seeds},
+        "ratio_vs_torch_per_decision": {
+            s: median([r["ratio_vs_torch_per_decision"][s] for r in per_round]) for s in seeds
+        },
+    }
+    print(f"median ratio_vs_torch by seeds: {out['ratio_vs_torch']}", flush=True)
+    print(f"median ratio_vs_torch_per_decision: {out['ratio_vs_torch_per_decision']}", flush=True)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs")
@@ -231,6 +316,7 @@ def main() -> None:
         default="mlp,cnn,throughput",
         help="comma list of: mlp, cnn (report-preset wall times), throughput",
     )
+    parser.add_argument("--rounds", type=int, default=5, help="throughput: interleaved rounds")
     args = parser.parse_args()
     quick, parts = args.quick, set(args.parts.split(","))
     path = RESULTS / "train.json"
@@ -248,37 +334,7 @@ def main() -> None:
     payload["report_preset"] = list(rows.values())
 
     if "throughput" in parts:
-        n_torch = 500 if quick else 3000
-        torch_rows = [torch_throughput(n_torch, t) for t in (1, 2)]
-        print(f"torch loop (1 and 2 threads): {torch_rows}", flush=True)
-        # the baseline is the faster of the two (1 thread, for a network this small)
-        torch_row = max(
-            (r for r in torch_rows if r is not None), key=lambda r: r["steps_per_s"], default=None
-        )
-        literal = None
-        if torch_row is not None:
-            literal = torch_throughput(n_torch // 3, torch_row["torch_threads"], per_decision=True)
-            print(f"torch loop, a forward pass per decision: {literal}", flush=True)
-        jax_rows = []
-        for seeds in (1, 2, 4, 8):
-            jax_rows.append(jax_throughput(seeds, 20 if quick else 50))
-            print(f"jax trainer: {jax_rows[-1]}", flush=True)
-        payload["throughput"] = {
-            "jax": jax_rows,
-            "torch": torch_row,
-            "torch_runs": torch_rows,
-            "torch_per_decision": literal,
-        }
-        if torch_row is not None and literal is not None:
-            for key, base in (
-                ("ratio_vs_torch", torch_row),
-                ("ratio_vs_torch_per_decision", literal),
-            ):
-                payload["throughput"][key] = {
-                    str(r["seeds"]): round(r["steps_per_s"] / base["steps_per_s"], 1)
-                    for r in jax_rows
-                }
-                print(f"{key} by seeds: {payload['throughput'][key]}")
+        payload["throughput"] = throughput(quick, rounds=args.rounds)
     print(f"wrote {write_result('train', payload)}")
 
 
