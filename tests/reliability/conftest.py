@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import os
 import socket
-import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,8 +19,8 @@ import pytest
 
 from fleetbid.service.server import Background
 from fleetbid.service.settings import Settings
+from fleetbid_testing import REQUIRE, free_port, wait_until  # noqa: F401 (re-exported)
 
-REQUIRE = bool(os.environ.get("FLEETBID_REQUIRE_SERVICES"))
 MQTT = os.environ.get("FLEETBID_TEST_MQTT", "mqtt://127.0.0.1:1883")
 CELL_S = 0.05
 FAST: dict[str, Any] = {
@@ -33,23 +32,6 @@ FAST: dict[str, Any] = {
     "task_port": 0,
     "bidding_port": 0,
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_until(predicate: Callable[[], Any], timeout: float, what: str, every: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(every)
 
 
 class Live:

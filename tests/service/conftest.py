@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
-import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -29,12 +27,12 @@ from sqlalchemy.engine import make_url
 
 from fleetbid.service.server import Background
 from fleetbid.service.settings import Settings
+from fleetbid_testing import REQUIRE, free_port, wait_until  # noqa: F401 (re-exported)
 
 MARIADB_ADMIN = os.environ.get("FLEETBID_TEST_MARIADB", "mysql+pymysql://root@127.0.0.1:3306/test")
 POSTGRES_ADMIN = os.environ.get(
     "FLEETBID_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 )
-REQUIRE = bool(os.environ.get("FLEETBID_REQUIRE_SERVICES"))
 
 # Fast clocks for tests: 0.05 s per cell and per step, 1 s heartbeat timeout.
 CELL_S = 0.05
@@ -44,23 +42,6 @@ FAST = {
     "heartbeat_timeout_s": 1.0,
     "step_s": CELL_S,
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_until(predicate: Callable[[], Any], timeout: float, what: str, every: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(every)
 
 
 def _unavailable(kind: str, exc: Exception) -> None:

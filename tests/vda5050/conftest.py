@@ -30,9 +30,9 @@ import pytest
 from fleetbid.service.server import Background
 from fleetbid.service.settings import Settings
 from fleetbid.service.vda5050.master import make_client, parse_mqtt_url
+from fleetbid_testing import REQUIRE, free_port, wait_until  # noqa: F401 (re-exported)
 
 MQTT = os.environ.get("FLEETBID_TEST_MQTT", "mqtt://127.0.0.1:1883")
-REQUIRE = bool(os.environ.get("FLEETBID_REQUIRE_SERVICES"))
 SCHEMAS = Path(__file__).parent / "schemas"
 CELL_S = 0.05  # seconds per cell of the simulated vehicles (speed 20 m/s on 1 m cells)
 FAST = {
@@ -64,23 +64,6 @@ def validator(name: str) -> jsonschema.protocols.Validator:
     s = schema(name)
     cls = jsonschema.validators.validator_for(s)
     return cls(s, format_checker=cls.FORMAT_CHECKER)  # type: ignore[call-arg,no-any-return]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_until(predicate: Callable[[], Any], timeout: float, what: str, every: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(every)
 
 
 def broker_up(url: str) -> str | None:
