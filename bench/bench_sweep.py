@@ -219,7 +219,9 @@ def main() -> None:
         if old.get("grid") == payload["grid"]:
             for part in ("local", "ray", "merging", "batching"):
                 if part not in parts and part in old:
-                    payload[part] = {**old[part], "from_run": old.get("machine", {})}
+                    # where the figures were measured: the earliest run that wrote them
+                    origin = old[part].get("from_run") or old.get("machine", {})
+                    payload[part] = {**old[part], "from_run": origin}
     path = write_result("sweep", payload)
     print(f"wrote {path}")
 
