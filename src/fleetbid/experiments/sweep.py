@@ -342,9 +342,9 @@ def train_run(task: dict[str, Any]) -> dict[str, Any]:
 
         if _DEVICE is None:
             _DEVICE = dqn.select_device(task.get("device", "cpu"))
+        configs = [dqn.DQNConfig.from_json(m["config"]) for m in members]
         by_start: dict[int, list[int]] = {}
-        for i, m in enumerate(members):
-            cfg = dqn.DQNConfig.from_json(m["config"])
+        for i, (m, cfg) in enumerate(zip(members, configs, strict=True)):
             start = _start_episode(cfg, Path(m["out"]), bool(m.get("resume")))
             results[i]["resumed_from"] = start if start > 0 else None
             by_start.setdefault(start, []).append(i)
@@ -352,7 +352,7 @@ def train_run(task: dict[str, Any]) -> dict[str, Any]:
             t1 = time.perf_counter()
             try:
                 dqn.run_group(
-                    [dqn.DQNConfig.from_json(members[i]["config"]) for i in idx],
+                    [configs[i] for i in idx],
                     [Path(members[i]["out"]) for i in idx],
                     resume=start > 0,
                     log=lambda _m: None,
