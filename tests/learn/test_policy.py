@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -35,6 +36,9 @@ SPECS = {
     "mlp-features-slot": networks.NetSpec("mlp", "features", 3, (10, 10), hidden=(16, 8)),
     "mlp-context-joint": networks.NetSpec(
         "mlp", "features+context", 3, (10, 10), hidden=(16,), decoding="joint"
+    ),
+    "mlp-match-joint": networks.NetSpec(
+        "mlp", "features+context+match", 3, (10, 10), hidden=(16,), decoding="joint"
     ),
     "cnn-features-slot": networks.NetSpec("cnn", "features", 3, (10, 10), channels=(4, 8)),
 }
@@ -266,3 +270,46 @@ def test_context_features__large_fleet_path_equals_the_pairwise_one() -> None:
         got = core_policy._others_sorted(bidding, dist)
         np.testing.assert_array_equal(got[0], others.min(axis=1))
         np.testing.assert_array_equal(got[1], (others < dist[:, None, :]).sum(axis=1))
+
+
+def test_match_features__jax_equals_numpy_in_rollout_states(states: list[env.EnvState]) -> None:
+    some = 0
+    for s in states:
+        v = env.view(s)
+        obs_jax, _ = dqn.observe(v, "features+context+match")
+        obs_np = policy_observation(env.to_auction_view(v), "features+context+match")
+        np.testing.assert_array_equal(np.asarray(obs_jax), obs_np)
+        some += int(obs_np[..., -2].sum() > 0)
+    assert some > 0  # the busy-aware matching gives some agent a task in some round
+
+
+def _penalty(cfg: dqn.DQNConfig, batch: env.EnvState, bids: np.ndarray, ok: np.ndarray) -> Any:
+    """The learning-only cost ``learning_reward`` charges each agent for ``bids`` in ``batch``
+    (a one-episode batch; the environment reward is 0 here)."""
+    zero = jnp.zeros((1, ok.shape[0]))
+    r = dqn.learning_reward(cfg, batch, batch, zero, jnp.asarray(bids)[None], jnp.asarray(ok)[None])
+    return -np.asarray(r)[0] / cfg.reward_scale
+
+
+def test_match_penalty__charges_decisions_that_leave_the_busy_aware_matching(
+    states: list[env.EnvState],
+) -> None:
+    from fleetbid.core.matching import busy_matching_bids
+
+    cfg = dqn.make_config("fleetbid", agents=CFG.num_agents, tasks=CFG.num_tasks, lookahead=3)
+    assert cfg.match_penalty > 0
+    charged = 0
+    for s in states[::3]:
+        view = env.to_auction_view(env.view(s))
+        ok = view.biddable()
+        if not ok.any() or bool(s.done):
+            continue
+        batch = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], s)
+        follow = busy_matching_bids(view, np.random.default_rng(0))
+        deviate = np.where(ok, 10, 0) - follow  # every other biddable task, not the matched one
+        got = [_penalty(cfg, batch, bids, ok) for bids in (follow, deviate)]
+        np.testing.assert_array_equal(got[0], 0.0)  # following the matching costs nothing
+        expected = np.where(ok.any(axis=1), cfg.match_penalty, 0.0)
+        np.testing.assert_allclose(got[1], expected, rtol=1e-6)
+        charged += 1
+    assert charged > 3

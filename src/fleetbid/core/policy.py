@@ -3,7 +3,8 @@
 A trained bidder is a folder with two files::
 
     policy.json  {"format": "fleetbid-policy", "version": 1, "architecture": "mlp" | "cnn",
-                  "observation": "features" | "features+context", "features": [...names...],
+                  "observation": "features" | "features+context" | "features+context+match",
+                  "features": [...names...],
                   "lookahead": K, "grid": [W, H], "hidden": [...], "channels": [...], ...}
     policy.npz   the weights: W0, b0, …, W{L-1}, b{L-1} (MLP) or C0, c0, C1, c1, W, b (CNN)
 
@@ -35,6 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetbid.core.auction import NUM_LEVELS
+from fleetbid.core.matching import MATCH_FEATURES, match_features_numpy
 from fleetbid.core.observation import FEATURES, observe
 from fleetbid.core.types import AuctionView, IntArray
 from fleetbid.sim.types import ConfigError  # NumPy-only plain types, shared with the simulator
@@ -58,6 +60,7 @@ CONTEXT_FEATURES: tuple[str, ...] = (
 OBSERVATIONS: dict[str, tuple[str, ...]] = {
     "features": FEATURES,
     "features+context": FEATURES + CONTEXT_FEATURES,
+    "features+context+match": FEATURES + CONTEXT_FEATURES + MATCH_FEATURES,
 }
 GRID_CHANNELS = 3  # effective position, task start, task end (the report's grid encoding)
 
@@ -254,7 +257,14 @@ def policy_observation(view: AuctionView, observation: str) -> npt.NDArray[np.fl
     ctx = context_features(
         np, obs, mask, view.agent_eligible, view.capable(), view.slot_valid, inv_a, inv_k
     )
-    return np.concatenate([obs, ctx.astype(np.float32)], axis=-1)
+    parts = [obs, ctx.astype(np.float32)]
+    if observation == "features+context+match":
+        parts.append(
+            match_features_numpy(
+                view.distance_to_start(), view.capable(), view.agent_eligible, view.slot_valid
+            )
+        )
+    return np.concatenate(parts, axis=-1)
 
 
 # --------------------------------------------------------------------------- decisions

@@ -45,7 +45,9 @@ from jax.flatten_util import ravel_pytree
 
 from fleetbid.core import policy as core_policy
 from fleetbid.core.auction import NUM_LEVELS
+from fleetbid.core.matching import match_features
 from fleetbid.learn import networks as nets
+from fleetbid.learn.assign import assign
 from fleetbid.learn.tensorboard import SummaryWriter
 from fleetbid.sim import env
 from fleetbid.sim.generator import generate
@@ -90,7 +92,9 @@ class DQNConfig:
     hidden: tuple[int, ...] = _opt((64, 64), "MLP hidden widths.")
     channels: tuple[int, int] = _opt((16, 32), "CNN channels of the two Conv2D layers.")
     dropout: float = _opt(0.2, "CNN dropout rate after each pooling (training only).")
-    observation: str = _opt("features", "features (SPEC §6) or features+context.")
+    observation: str = _opt(
+        "features", "features (SPEC §6), features+context or features+context+match."
+    )
     decoding: str = _opt(
         "slot", "slot: argmax level per (agent, slot), as the report; joint: best (slot, level)."
     )
@@ -129,6 +133,16 @@ class DQNConfig:
         "agent (an eligible one, or a busy one plus busy_offset).",
     )
     busy_offset: float = _opt(4.0, "Steps a busy agent is assumed to need before it is free.")
+    match_penalty: float = _opt(
+        0.0,
+        "Learning-only cost per round an agent's decision (a task or no bid) differs from what "
+        "the busy-aware matching of the round gives it (a prior the learner may overrule).",
+    )
+    wait_rule: str = _opt(
+        "any",
+        "When wait_penalty applies: any (whenever the agent could bid) or matched (only when the "
+        "busy-aware matching of the round gives the agent a task).",
+    )
     bid_cost: float = _opt(
         0.0, "Learning-only price per bid level a winner pays (a first-price auction)."
     )
@@ -175,6 +189,11 @@ class DQNConfig:
             ("eps_end", 0.0 <= self.eps_end <= self.eps_start, "must lie in [0, eps_start]"),
             ("eps_decay_fraction", 0.0 < self.eps_decay_fraction <= 1.0, "must lie in (0, 1]"),
             ("loss", self.loss in ("mse", "huber"), f"unknown loss {self.loss!r} (mse, huber)"),
+            (
+                "wait_rule",
+                self.wait_rule in ("any", "matched"),
+                f"unknown wait_rule {self.wait_rule!r} (any, matched)",
+            ),
             (
                 "decoding",
                 self.decoding in core_policy.DECODINGS,
@@ -239,12 +258,11 @@ class DQNConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "report": {},
     "fleetbid": {
-        "observation": "features+context",
+        "observation": "features+context+match",
         "decoding": "joint",
         "reward_mode": "own",
         "gamma": 0.95,
-        "wait_penalty": 2.0,
-        "regret_penalty": 3.0,
+        "match_penalty": 100.0,
         "same_task_set": False,
         "num_envs": 16,
         "hidden": (128, 128),
@@ -525,7 +543,19 @@ def observe(v: env.View, observation: str) -> tuple[Array, Array]:
     ctx = core_policy.context_features(
         jnp, obs, v.agent_mask, v.agent_eligible, v.capable(), v.slot_valid, inv_a, inv_k
     )
-    return jnp.concatenate([obs, ctx], axis=-1), ok
+    parts = [obs, ctx]
+    if observation == "features+context+match":
+        match = match_features(
+            jnp,
+            assign,
+            v.distance_to_start(),
+            v.capable(),
+            v.agent_mask,
+            v.agent_eligible,
+            v.slot_valid,
+        )
+        parts.append(match)
+    return jnp.concatenate(parts, axis=-1), ok
 
 
 def surviving_decision(bids: Array, ok: Array) -> tuple[Array, Array]:
@@ -701,13 +731,38 @@ def learning_reward(
         reward = jnp.where(real, reward - TEAM_REWARD * finished[:, None], 0.0)
     if config.wait_penalty:
         waited = ok.any(axis=-1) & (jnp.where(ok, bids, 0).max(axis=-1) == 0) & ~s.done[:, None]
+        if config.wait_rule == "matched":
+            waited = waited & jax.vmap(matched_agents)(s).any(axis=-1)
         reward = reward - config.wait_penalty * waited
+    if config.match_penalty:
+        levels = jnp.where(ok, bids, 0)
+        chosen = ok & (levels == levels.max(axis=-1, keepdims=True)) & (levels > 0)
+        first = jnp.cumsum(chosen, axis=-1) == 1
+        decision = chosen & first  # the surviving bid (earliest of the highest), if any
+        deviates = (decision != jax.vmap(matched_agents)(s)).any(axis=-1) & ok.any(axis=-1)
+        reward = reward - config.match_penalty * (deviates & ~s.done[:, None])
     if config.regret_penalty or config.bid_cost:
         regret, price = jax.vmap(lambda st, b, o: allocation_costs(st, b, o, config.busy_offset))(
             s, bids, ok
         )
         reward = reward - config.regret_penalty * regret - config.bid_cost * price
     return reward * config.reward_scale
+
+
+def matched_agents(s: env.EnvState) -> Array:
+    """``(A, K)`` bool: the busy-aware matching of the round gives the agent this task. One
+    episode."""
+    v = env.view(s)
+    m = match_features(
+        jnp,
+        assign,
+        v.distance_to_start(),
+        v.capable(),
+        v.agent_mask,
+        v.agent_eligible,
+        v.slot_valid,
+    )
+    return m[..., 1] > 0
 
 
 def allocation_costs(
