@@ -46,6 +46,16 @@ def interval(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(half)
 
 
+def cell(metric: str, mean: float, half: float, paired: bool = False) -> str:
+    """``mean ± half`` with the metric's digits; a paired difference is signed, and bold where
+    its interval excludes 0."""
+    digits = 0 if metric == "reward" else (3 if metric == "late_rate" else 2)
+    if not paired:
+        return f"{mean:.{digits}f} ± {half:.{digits}f}"
+    text = f"{mean:+.{digits}f} ± {half:.{digits}f}"
+    return f"**{text}**" if abs(mean) > half else text
+
+
 def play(setup: Any, name: str, policy: Any = None) -> list[dict[str, float]]:
     rows = []
     for e in range(setup.episodes):
@@ -100,23 +110,12 @@ def main() -> None:
     print("| dispatcher | lead time | late rate | norm. distance | wait | reward | truncated |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for n, s in summary.items():
-        cells = []
-        for m in METRICS:
-            mean, half = s[m]
-            digits = 0 if m == "reward" else (3 if m == "late_rate" else 2)
-            cells.append(f"{mean:.{digits}f} ± {half:.{digits}f}")
-        print(f"| {n} | " + " | ".join(cells) + " |")
+        print(f"| {n} | " + " | ".join(cell(m, *s[m]) for m in METRICS) + " |")
     print(f"\nPaired differences, {first} minus each (negative = {first} better):\n")
     print("| vs | lead time | late rate | norm. distance |")
     print("| --- | --- | --- | --- |")
     for n, p in paired.items():
-        cells = []
-        for m in PAIRED:
-            mean, half = p[m]
-            digits = 3 if m == "late_rate" else 2
-            text = f"{mean:+.{digits}f} ± {half:.{digits}f}"
-            cells.append(f"**{text}**" if abs(mean) > half else text)
-        print(f"| {n} | " + " | ".join(cells) + " |")
+        print(f"| {n} | " + " | ".join(cell(m, *p[m], paired=True) for m in PAIRED) + " |")
     ratio = summary[first]["norm_distance"][0] / summary["greedy"]["norm_distance"][0]
     print(f"\nnorm_distance {first} / greedy = {ratio:.3f}")
     path = write_result(

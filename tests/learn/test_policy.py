@@ -285,10 +285,14 @@ def test_match_features__jax_equals_numpy_in_rollout_states(states: list[env.Env
 
 def _penalty(cfg: dqn.DQNConfig, batch: env.EnvState, bids: np.ndarray, ok: np.ndarray) -> Any:
     """The learning-only cost ``learning_reward`` charges each agent for ``bids`` in ``batch``
-    (a one-episode batch; the environment reward is 0 here)."""
+    (a one-episode batch; the environment reward is 0 here): the same whether the matching is
+    solved again or read from the round's observation, as the trainer passes it."""
     zero = jnp.zeros((1, ok.shape[0]))
-    r = dqn.learning_reward(cfg, batch, batch, zero, jnp.asarray(bids)[None], jnp.asarray(ok)[None])
-    return -np.asarray(r)[0] / cfg.reward_scale
+    args = (cfg, batch, batch, zero, jnp.asarray(bids)[None], jnp.asarray(ok)[None])
+    obs = jax.vmap(lambda st: dqn.observe(env.view(st), cfg.observation)[0])(batch)
+    solved, read = (np.asarray(dqn.learning_reward(*args, o))[0] for o in (None, obs))
+    np.testing.assert_array_equal(solved, read)
+    return -solved / cfg.reward_scale
 
 
 def test_match_penalty__charges_decisions_that_leave_the_busy_aware_matching(

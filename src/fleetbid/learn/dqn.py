@@ -545,17 +545,21 @@ def observe(v: env.View, observation: str) -> tuple[Array, Array]:
     )
     parts = [obs, ctx]
     if observation == "features+context+match":
-        match = match_features(
-            jnp,
-            assign,
-            v.distance_to_start(),
-            v.capable(),
-            v.agent_mask,
-            v.agent_eligible,
-            v.slot_valid,
-        )
-        parts.append(match)
+        parts.append(round_matches(v))
     return jnp.concatenate(parts, axis=-1), ok
+
+
+def round_matches(v: env.View) -> Array:
+    """``(A, K, 3)`` the matching features of the round (``fleetbid.core.matching``)."""
+    return match_features(
+        jnp,
+        assign,
+        v.distance_to_start(),
+        v.capable(),
+        v.agent_mask,
+        v.agent_eligible,
+        v.slot_valid,
+    )
 
 
 def surviving_decision(bids: Array, ok: Array) -> tuple[Array, Array]:
@@ -720,8 +724,18 @@ def learning_reward(
     reward: Array,
     bids: Array,
     ok: Array,
+    obs: Array | None = None,
 ) -> Array:
-    """``(E, A)`` rewards the learner sees for the step ``s → s2`` (see ``reward_mode``)."""
+    """``(E, A)`` rewards the learner sees for the step ``s → s2`` (see ``reward_mode``).
+
+    ``obs`` ``(E, A, K, F)``, the round's observations, lends its ``match_busy`` column when
+    the observation has one (the matching is not solved twice)."""
+
+    def matched() -> Array:
+        if obs is not None and config.observation == "features+context+match":
+            return obs[..., _MATCH_BUSY] > 0
+        return jax.vmap(matched_agents)(s)
+
     real = s.inst.agent_mask
     if config.reward_mode == "team":
         team = (reward * real).sum(axis=1, keepdims=True) / real.sum(axis=1, keepdims=True)
@@ -732,14 +746,14 @@ def learning_reward(
     if config.wait_penalty:
         waited = ok.any(axis=-1) & (jnp.where(ok, bids, 0).max(axis=-1) == 0) & ~s.done[:, None]
         if config.wait_rule == "matched":
-            waited = waited & jax.vmap(matched_agents)(s).any(axis=-1)
+            waited = waited & matched().any(axis=-1)
         reward = reward - config.wait_penalty * waited
     if config.match_penalty:
         levels = jnp.where(ok, bids, 0)
         chosen = ok & (levels == levels.max(axis=-1, keepdims=True)) & (levels > 0)
         first = jnp.cumsum(chosen, axis=-1) == 1
         decision = chosen & first  # the surviving bid (earliest of the highest), if any
-        deviates = (decision != jax.vmap(matched_agents)(s)).any(axis=-1) & ok.any(axis=-1)
+        deviates = (decision != matched()).any(axis=-1) & ok.any(axis=-1)
         reward = reward - config.match_penalty * (deviates & ~s.done[:, None])
     if config.regret_penalty or config.bid_cost:
         regret, price = jax.vmap(lambda st, b, o: allocation_costs(st, b, o, config.busy_offset))(
@@ -749,20 +763,13 @@ def learning_reward(
     return reward * config.reward_scale
 
 
+_MATCH_BUSY = core_policy.OBSERVATIONS["features+context+match"].index("match_busy")
+
+
 def matched_agents(s: env.EnvState) -> Array:
     """``(A, K)`` bool: the busy-aware matching of the round gives the agent this task. One
     episode."""
-    v = env.view(s)
-    m = match_features(
-        jnp,
-        assign,
-        v.distance_to_start(),
-        v.capable(),
-        v.agent_mask,
-        v.agent_eligible,
-        v.slot_valid,
-    )
-    return m[..., 1] > 0
+    return round_matches(env.view(s))[..., 1] > 0
 
 
 def allocation_costs(
@@ -980,7 +987,7 @@ def make_trainer(config: DQNConfig, queue_max: int | None = None) -> Trainer:
         running = live.any()
         bids = act(c.ts, c.obs, c.ok, c.eps)
         s2, reward = step_all(c.env, bids)
-        reward = learning_reward(config, c.env, s2, reward, bids, c.ok)
+        reward = learning_reward(config, c.env, s2, reward, bids, c.ok, c.obs)
         obs2, ok2 = observe_all(s2)
         pending, rows, valid = record_step(
             c.pending,
