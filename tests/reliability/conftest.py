@@ -14,12 +14,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
 
-from fleetbid.service.server import Background
-from fleetbid.service.settings import Settings
-from fleetbid_testing import REQUIRE, free_port, wait_until  # noqa: F401 (re-exported)
+from fleetbid_testing import REQUIRE, LiveServer, free_port, wait_until  # noqa: F401 (re-exported)
 
 MQTT = os.environ.get("FLEETBID_TEST_MQTT", "mqtt://127.0.0.1:1883")
 CELL_S = 0.05
@@ -34,27 +31,11 @@ FAST: dict[str, Any] = {
 }
 
 
-class Live:
+class Live(LiveServer):
     """A server in this process on real sockets; ``client`` speaks HTTP to it."""
 
     def __init__(self, db: str, **overrides: Any) -> None:
-        self.settings = Settings(db=db, port=0, **{**FAST, **overrides})
-        self.background = Background(self.settings)
-        self.fleet = self.background.fleet
-        self.url = self.background.url
-        self.client = httpx.Client(base_url=self.url, timeout=20)
-
-    @property
-    def command(self) -> str:
-        return self.fleet.brokers.endpoints["command"]
-
-    @property
-    def bidding(self) -> str:
-        return self.fleet.brokers.endpoints["bidding"]
-
-    def stop(self) -> None:
-        self.client.close()
-        self.background.stop()
+        super().__init__(db=db, port=0, **{**FAST, **overrides})
 
 
 @pytest.fixture

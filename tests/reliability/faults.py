@@ -15,7 +15,6 @@ import pwd
 import shutil
 import signal
 import subprocess
-import sys
 import tempfile
 import uuid
 from collections.abc import Iterable, Iterator
@@ -27,6 +26,7 @@ import pytest
 
 from conftest import REQUIRE, free_port, wait_until
 from fleetbid.service.invariants import check
+from fleetbid_testing import fleetbid_cmd
 
 POSTGRES_ADMIN = os.environ.get(
     "FLEETBID_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -43,13 +43,6 @@ def unavailable(reason: str) -> None:
 def assert_invariants(db: str, acknowledged: Iterable[str] = ()) -> None:
     problems = check(db, acknowledged)
     assert not problems, "task invariants violated:\n" + "\n".join(problems[:20])
-
-
-def fleetbid_cmd() -> list[str]:
-    exe = shutil.which("fleetbid", path=str(Path(sys.executable).parent))
-    if exe:
-        return [exe]
-    return [sys.executable, "-c", "import sys; from fleetbid.cli import entry; entry()"]
 
 
 class ServeProcess:

@@ -25,6 +25,7 @@ import pytest
 
 from conftest import REQUIRE, Live, free_port
 from fleetbid.service import auth
+from fleetbid_testing import fleetbid_cmd  # noqa: F401 (re-exported)
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "docs" / "examples" / "mosquitto"
@@ -189,10 +190,3 @@ def self_signed(folder: Path) -> tuple[Path, Path]:
 
 
 __all__ = ["Broker", "Secure", "free_port", "private_mosquitto", "secure"]
-
-
-def fleetbid_cmd() -> list[str]:
-    import sys
-
-    exe = shutil.which("fleetbid", path=str(Path(sys.executable).parent))
-    return [exe] if exe else [sys.executable, "-c", "from fleetbid.cli import entry; entry()"]

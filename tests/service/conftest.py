@@ -12,9 +12,7 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
-import sys
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -25,9 +23,13 @@ import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
-from fleetbid.service.server import Background
-from fleetbid.service.settings import Settings
-from fleetbid_testing import REQUIRE, free_port, wait_until  # noqa: F401 (re-exported)
+from fleetbid_testing import (  # noqa: F401 (re-exported)
+    REQUIRE,
+    LiveServer,
+    fleetbid_cmd,
+    free_port,
+    wait_until,
+)
 
 MARIADB_ADMIN = os.environ.get("FLEETBID_TEST_MARIADB", "mysql+pymysql://root@127.0.0.1:3306/test")
 POSTGRES_ADMIN = os.environ.get(
@@ -87,33 +89,12 @@ def sqlite_url(tmp_path: Path) -> str:
     return f"sqlite:///{tmp_path / 'fleet.db'}"
 
 
-class Live:
+class Live(LiveServer):
     """A server in this process on real sockets: ``client`` speaks HTTP to it."""
 
     def __init__(self, db: str, **overrides: Any) -> None:
-        values = {
-            "db": db,
-            "port": 0,  # Background binds a free one itself
-            "command_port": 0,
-            "task_port": 0,
-            "bidding_port": 0,
-            **FAST,
-            **overrides,
-        }
-        self.settings = Settings(**values)
-        self.background = Background(self.settings)
-        self.fleet = self.background.fleet
-        self.thread = self.background.thread
-        self.url = self.background.url
-        self.client = httpx.Client(base_url=self.url, timeout=20)
-
-    @property
-    def command(self) -> str:
-        return self.fleet.brokers.endpoints["command"]
-
-    def stop(self) -> None:
-        self.client.close()
-        self.background.stop()
+        ports = {"port": 0, "command_port": 0, "task_port": 0, "bidding_port": 0}  # free ones
+        super().__init__(db=db, **{**ports, **FAST, **overrides})
 
 
 @pytest.fixture
@@ -129,13 +110,6 @@ def live_factory() -> Iterator[Callable[..., Live]]:
     for server in started:
         if server.thread.is_alive():
             server.stop()
-
-
-def fleetbid_cmd() -> list[str]:
-    exe = shutil.which("fleetbid", path=str(Path(sys.executable).parent))
-    if exe:
-        return [exe]
-    return [sys.executable, "-c", "import sys; from fleetbid.cli import entry; entry()"]
 
 
 @pytest.fixture

@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import socket
 import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -23,14 +21,17 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import jsonschema
 import pytest
 
-from fleetbid.service.server import Background
-from fleetbid.service.settings import Settings
 from fleetbid.service.vda5050.master import make_client, parse_mqtt_url
-from fleetbid_testing import REQUIRE, free_port, wait_until  # noqa: F401 (re-exported)
+from fleetbid_testing import (  # noqa: F401 (re-exported)
+    REQUIRE,
+    LiveServer,
+    fleetbid_cmd,
+    free_port,
+    wait_until,
+)
 
 MQTT = os.environ.get("FLEETBID_TEST_MQTT", "mqtt://127.0.0.1:1883")
 SCHEMAS = Path(__file__).parent / "schemas"
@@ -141,24 +142,10 @@ def spy(broker: str, interface: str) -> Iterator[Spy]:
     s.stop()
 
 
-class Live:
+class Live(LiveServer):
     def __init__(self, db: str, mqtt: str, interface: str, **overrides: Any) -> None:
-        values = {
-            "db": db,
-            "port": 0,  # Background binds a free one itself
-            "mqtt": mqtt,
-            "vda5050_interface": interface,
-            **FAST,
-            **overrides,
-        }
-        self.settings = Settings(**values)
-        self.background = Background(self.settings)
-        self.fleet = self.background.fleet
-        self.client = httpx.Client(base_url=self.background.url, timeout=20)
-
-    @property
-    def command(self) -> str:
-        return str(self.fleet.brokers.endpoints["command"])
+        values = {"port": 0, "mqtt": mqtt, "vda5050_interface": interface}  # port 0: a free one
+        super().__init__(db=db, **{**values, **FAST, **overrides})
 
     def vda(self) -> dict[str, Any]:
         return dict(self.client.get("/api/vda5050").json())
@@ -193,10 +180,6 @@ class Live:
             )
         )
 
-    def stop(self) -> None:
-        self.client.close()
-        self.background.stop()
-
 
 @pytest.fixture
 def live_factory(tmp_path: Path, broker: str, interface: str) -> Iterator[Callable[..., Live]]:
@@ -213,13 +196,6 @@ def live_factory(tmp_path: Path, broker: str, interface: str) -> Iterator[Callab
     for server in started:
         if server.background.thread.is_alive():
             server.stop()
-
-
-def fleetbid_cmd() -> list[str]:
-    exe = shutil.which("fleetbid", path=str(Path(sys.executable).parent))
-    if exe:
-        return [exe]
-    return [sys.executable, "-c", "import sys; from fleetbid.cli import entry; entry()"]
 
 
 @pytest.fixture
