@@ -36,8 +36,8 @@ MATCH_FEATURES: tuple[str, ...] = ("match_plain", "match_busy", "match_to_busy")
 BIG = 1 << 30
 
 
-def match_costs(xp: Any, dist: Any, feasible: Any, extra: Any, slot_valid: Any) -> tuple[Any, Any]:
-    """The ``(K, A + K)`` integer cost matrix of one matching and the cost of an infeasible pair.
+def match_costs(xp: Any, dist: Any, feasible: Any, extra: Any, slot_valid: Any) -> Any:
+    """The ``(K, A + K)`` integer cost matrix of one matching.
 
     Rows are look-ahead slots; columns ``0 … A-1`` agents (cost ``dist + extra`` where
     ``feasible``, ``(A, K)``), columns ``A … A+K-1`` "left unmatched" (cost ``U`` for a queued
@@ -51,7 +51,7 @@ def match_costs(xp: Any, dist: Any, feasible: Any, extra: Any, slot_valid: Any) 
     infeasible = 2 * unmatched
     real = xp.where(feasible, cost, infeasible).T  # (K, A)
     dummy = xp.broadcast_to(xp.where(slot_valid, unmatched, 0)[:, None], (num_slots, num_slots))
-    return xp.concatenate([real, dummy.astype(real.dtype)], axis=1), infeasible
+    return xp.concatenate([real, dummy.astype(real.dtype)], axis=1)
 
 
 def assign(cost: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
@@ -93,11 +93,11 @@ def assign(cost: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     return p[1:] - 1
 
 
-def match_pairs(xp: Any, assigned: Any, feasible: Any, num_agents: int) -> Any:
+def match_pairs(xp: Any, assigned: Any, feasible: Any) -> Any:
     """``(A, K)`` bool: agent ``j`` holds slot ``k`` in the matching ``assigned`` (the row on each
     column, as :func:`assign` returns it) — a feasible pair only."""
+    num_agents, num_slots = feasible.shape
     rows = assigned[:num_agents]  # (A,) slot on each agent column, -1 for none
-    num_slots = feasible.shape[1]
     return (rows[:, None] == xp.arange(num_slots)[None, :]) & feasible
 
 
@@ -116,21 +116,16 @@ def match_features(
     (valid slots only), ``agent_mask`` ``(A,)`` real agents, ``eligible`` ``(A,)``.
     ``assign_fn`` is :func:`assign` (NumPy) or its JAX twin.
     """
-    num_agents = dist.shape[0]
     real = agent_mask[:, None] & capable
-    plain_ok = real & eligible[:, None]
+    ok = real & eligible[:, None]  # the pairs an agent may bid on
     zero = xp.zeros_like(dist[:, 0])
-    plain_cost, _ = match_costs(xp, dist, plain_ok, zero, slot_valid)
-    plain = match_pairs(xp, assign_fn(plain_cost), plain_ok, num_agents)
+    plain = match_pairs(xp, assign_fn(match_costs(xp, dist, ok, zero, slot_valid)), ok)
     extra = xp.where(eligible, zero, zero + MATCH_BUSY_OFFSET)
-    busy_cost, _ = match_costs(xp, dist, real, extra, slot_valid)
-    busy_pairs = match_pairs(xp, assign_fn(busy_cost), real, num_agents)
-    mine = busy_pairs & eligible[:, None]
+    busy_pairs = match_pairs(xp, assign_fn(match_costs(xp, dist, real, extra, slot_valid)), real)
+    mine = busy_pairs & eligible[:, None]  # within ok
     to_busy = (busy_pairs & ~eligible[:, None]).any(axis=0)  # (K,)
-    ok = plain_ok
-    f32 = xp.float32
-    cols = [plain & ok, mine & ok, to_busy[None, :] & ok]
-    return xp.stack([c.astype(f32) for c in cols], axis=-1)
+    cols = [plain, mine, to_busy[None, :] & ok]
+    return xp.stack([c.astype(xp.float32) for c in cols], axis=-1)
 
 
 def match_features_numpy(
