@@ -118,6 +118,8 @@ def test_dashboard__cancel_and_pause(page: Page, demo: Demo) -> None:
     pg = _open(page)
     pg.get_by_role("button", name="Pause dispatching").click()
     _wait_paused(demo, True)
+    # the button shows the server's state once the page's request has come back
+    pg.wait_for_selector('#pause[aria-pressed="true"]', state="attached", timeout=10_000)
     assert pg.locator("#pause").get_attribute("aria-pressed") == "true"
     pg.wait_for_timeout(1200)  # a round that had begun before the pause ends
     rounds = demo.get("/auctioneer")["rounds"]
