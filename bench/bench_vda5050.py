@@ -37,9 +37,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import free_port, write_result
-from fleetbid.service.vda5050 import models as m
-from fleetbid.service.vda5050.mapping import task_of_order
-from fleetbid.service.vda5050.master import make_client, parse_mqtt_url
+from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
+from fleetbid.contracts.vda5050 import models as m
+from fleetbid.contracts.vda5050.mapping import task_of_order
 
 
 def fleetbid() -> list[str]:

@@ -17,7 +17,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from fleetbid.sim.types import ConfigError, EnvConfig
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.sim.types import EnvConfig
 
 app = typer.Typer(
     name="fleetbid",
@@ -949,7 +950,7 @@ def serve(
     normalize_url(settings.db)  # a bad --db or --policy fails here, with one line
     Fleet._bidder(settings)
     if settings.mqtt:
-        from fleetbid.service.vda5050.master import parse_mqtt_url
+        from fleetbid.contracts.mqtt import parse_mqtt_url
 
         parse_mqtt_url(settings.mqtt)  # and a bad --mqtt
     web = f"{'https' if settings.ssl_certfile else 'http'}://{host}:{port}"
@@ -1161,7 +1162,7 @@ def robot(
         seed=seed,
         token=token,
     )
-    from fleetbid.robot.bid_generator import load_bidder
+    from fleetbid.core.bidders import load_bidder
 
     load_bidder(cfg.bidder, cfg.policy)  # a bad --policy or --bidder fails here, with one line
     err.print(f"fleetbid robot: {robot_id} -> {cfg.server} (seed {seed})", highlight=False)
@@ -1276,8 +1277,8 @@ def vda5050_sim(
     """A simulated VDA 5050 vehicle (or --count of them) that follows released orders."""
     import logging
 
+    from fleetbid.contracts.mqtt import parse_mqtt_url
     from fleetbid.robot.vda5050_sim import SimConfig, run_sim
-    from fleetbid.service.vda5050.master import parse_mqtt_url
 
     parse_mqtt_url(mqtt)
     try:

@@ -82,7 +82,7 @@ def _tiny_policy(folder: Path) -> bool:
     }
     (folder / "policy.json").write_text(json.dumps(meta))
     np.savez(folder / "policy.npz", **arrays)  # type: ignore[arg-type]
-    from fleetbid.robot.bid_generator import load_bidder
+    from fleetbid.core.bidders import load_bidder
     from fleetbid.sim.types import ConfigError
 
     try:

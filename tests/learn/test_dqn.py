@@ -12,12 +12,12 @@ import numpy as np
 import optax
 import pytest
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.policy import load_policy, weight_shapes
 from fleetbid.learn import dqn
 from fleetbid.learn.tensorboard import read_scalars
 from fleetbid.sim import env
 from fleetbid.sim.metrics import METRICS
-from fleetbid.sim.types import ConfigError
 
 #: A tiny run (seconds): 4A20T_K5_N0, a small MLP, two seeds side by side.
 TINY = {

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.policy import (
     OBSERVATIONS,
     PolicyError,
@@ -29,7 +30,7 @@ from fleetbid.core.policy import (
 from fleetbid.learn import dqn, networks
 from fleetbid.learn.export import export_policy
 from fleetbid.sim import env
-from fleetbid.sim.types import ConfigError, EnvConfig
+from fleetbid.sim.types import EnvConfig
 
 CFG = EnvConfig(num_agents=4, num_tasks=12, lookahead=3)
 SPECS = {

@@ -54,7 +54,7 @@ def live_module(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
 
 def mqtt_available() -> None:
     """Skip (or, under FLEETBID_REQUIRE_SERVICES, fail) when the MQTT broker does not answer."""
-    from fleetbid.service.vda5050.master import parse_mqtt_url
+    from fleetbid.contracts.mqtt import parse_mqtt_url
 
     host, port, _ = parse_mqtt_url(MQTT)
     try:

@@ -18,7 +18,7 @@ import zmq
 from faults import assert_invariants
 
 from conftest import Live, wait_until
-from fleetbid.service import protocol
+from fleetbid.contracts import protocol
 
 
 class RawRobot:

@@ -27,7 +27,7 @@ import pytest
 from faults import assert_invariants, fleetbid_cmd, unavailable
 
 from conftest import Live, free_port, wait_until
-from fleetbid.service.vda5050.mapping import task_of_order
+from fleetbid.contracts.vda5050.mapping import task_of_order
 from fleetbid.service.vda5050.master import make_client
 
 pytestmark = pytest.mark.slow

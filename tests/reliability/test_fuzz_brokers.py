@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import MQTT, Live, dispatch_one, mqtt_available, reset, wait_until
-from fleetbid.service.vda5050.master import make_client, parse_mqtt_url
+from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
 
 json_values = st.recursive(
     st.none()

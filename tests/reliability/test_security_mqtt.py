@@ -16,10 +16,10 @@ import pytest
 from security_support import MQTT_USERS, Broker, mosquitto, private_mosquitto, self_signed
 
 from conftest import Live, wait_until
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.vda5050 import models as m
 from fleetbid.robot.vda5050_sim import SimConfig, make_vehicles, run_sim
-from fleetbid.service.vda5050 import models as m
 from fleetbid.service.vda5050.master import make_client
-from fleetbid.sim.types import ConfigError
 
 __all__ = ["private_mosquitto"]
 

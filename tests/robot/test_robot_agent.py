@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fleetbid.contracts import protocol
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.core import FEATURES
+from fleetbid.core.bidders import load_bidder
 from fleetbid.core.dispatchers import auction_bids
 from fleetbid.robot.backend import SimBackend
-from fleetbid.robot.bid_generator import load_bidder
 from fleetbid.robot.driver import Driver
 from fleetbid.robot.receiver import Receiver
-from fleetbid.service import protocol
-from fleetbid.sim.types import ConfigError
 
 
 class Clock:

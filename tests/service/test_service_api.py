@@ -12,7 +12,7 @@ import pytest
 import zmq
 
 from conftest import Live, wait_until
-from fleetbid.service import protocol
+from fleetbid.contracts import protocol
 
 
 @pytest.fixture

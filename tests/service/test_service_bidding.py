@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from conftest import Live, wait_until
+from fleetbid.contracts import protocol
 from fleetbid.core import lookahead_auction
 from fleetbid.core.types import AuctionView, IntArray
 from fleetbid.robot.controller import Controller, RobotConfig
-from fleetbid.service import protocol
 
 TABLE1 = [[0, 0, 0, 0, 0], [1, 6, 1, 3, 2], [7, 0, 0, 1, 3], [4, 8, 0, 2, 0]]
 #: generous, so that a loaded machine does not miss bids; rounds close when all have bid
@@ -165,7 +165,7 @@ def test_bidding__server_side_bids_from_an_exported_policy(
     ids = post_tasks(live, 3)
     view_bids = live.client.post("/api/auctioneer/round").json()
     # The same policy on the same view, through lookahead_auction, gives the same awards.
-    from fleetbid.robot.bid_generator import load_bidder
+    from fleetbid.core.bidders import load_bidder
 
     state_view = AuctionView(
         grid=(10, 10),

@@ -8,13 +8,14 @@ import json
 import numpy as np
 import pytest
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.sim.generator import (
     generate,
     instance_from_scenario,
     load_scenario,
     scenario_config,
 )
-from fleetbid.sim.types import ConfigError, EnvConfig
+from fleetbid.sim.types import EnvConfig
 
 INSTANCE_FIELDS = (
     "width",

@@ -24,7 +24,7 @@ from typing import Any
 import jsonschema
 import pytest
 
-from fleetbid.service.vda5050.master import make_client, parse_mqtt_url
+from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
 from fleetbid_testing import (  # noqa: F401 (re-exported)
     REQUIRE,
     LiveServer,

@@ -35,11 +35,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.auction import NUM_LEVELS
 from fleetbid.core.matching import MATCH_FEATURES, match_features_numpy
 from fleetbid.core.observation import FEATURES, observe
 from fleetbid.core.types import AuctionView, IntArray
-from fleetbid.sim.types import ConfigError  # NumPy-only plain types, shared with the simulator
 
 POLICY_FORMAT = "fleetbid-policy"
 POLICY_VERSION = 1

@@ -12,8 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
+from fleetbid.contracts.arrays import BoolArray, IntArray
 
 
 @dataclass(frozen=True)

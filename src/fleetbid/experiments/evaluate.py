@@ -13,11 +13,12 @@ from typing import Any
 
 import numpy as np
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.dispatchers import DISPATCHERS, get_dispatcher
 from fleetbid.sim.generator import generate, scenario_config
 from fleetbid.sim.metrics import METRICS, reference_metrics, summarize
 from fleetbid.sim.reference import ReferenceSim
-from fleetbid.sim.types import ConfigError, EnvConfig, Instance
+from fleetbid.sim.types import EnvConfig, Instance
 
 DISPATCH_STREAM = 3
 

@@ -44,9 +44,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.learn.curves import ema as ema_list
 from fleetbid.learn.dqn import METRIC_COLUMNS
-from fleetbid.sim.types import ConfigError
 
 #: The ``format`` and ``version`` of sweep.json this report reads (those ``fleetbid sweep`` writes).
 SWEEP_FORMAT = "fleetbid-sweep"

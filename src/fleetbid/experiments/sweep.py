@@ -37,8 +37,8 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.experiments.worker import setup_worker
-from fleetbid.sim.types import ConfigError
 
 FORMAT = "fleetbid-sweep"
 VERSION = 1

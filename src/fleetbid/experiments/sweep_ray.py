@@ -31,9 +31,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.experiments import sweep
 from fleetbid.experiments.worker import worker_env
-from fleetbid.sim.types import ConfigError
 
 CONNECT_TIMEOUT_S = 10.0
 

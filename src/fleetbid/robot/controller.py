@@ -24,17 +24,17 @@ from pathlib import Path
 
 import zmq
 
+from fleetbid.contracts import protocol
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.core.bidders import load_bidder
 from fleetbid.robot.backend import MotionBackend, SimBackend
-from fleetbid.robot.bid_generator import load_bidder
 from fleetbid.robot.driver import Driver
 from fleetbid.robot.receiver import Receiver
-from fleetbid.service import protocol
-from fleetbid.sim.types import ConfigError
 
 log = logging.getLogger("fleetbid.robot")
 
-BACKOFF_MIN_S = 0.5
-BACKOFF_MAX_S = 10.0
+BACKOFF_MIN_S = protocol.BACKOFF_MIN_S
+BACKOFF_MAX_S = protocol.BACKOFF_MAX_S
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from fleetbid.contracts.protocol import TaskInfo
 from fleetbid.robot.backend import MotionBackend, arrived
-from fleetbid.service.protocol import TaskInfo
 
 
 @dataclass

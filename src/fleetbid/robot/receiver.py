@@ -14,39 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fleetbid.contracts import protocol
 from fleetbid.core.auction import apply_lookahead_rule
+from fleetbid.core.bidders import announce_view
 from fleetbid.core.dispatchers import Dispatcher, mask_bids
 from fleetbid.core.types import AuctionView
-from fleetbid.service import protocol
-
-
-def announce_view(
-    msg: protocol.Announce,
-    positions: list[tuple[int, int]],
-    abilities: list[int],
-    held: list[int],
-) -> AuctionView:
-    """The :class:`AuctionView` of a round announcement for some robots (their effective
-    positions, abilities and numbers of tasks held): what an on-board bidder bids on. A robot
-    that holds N + 1 tasks is not eligible."""
-    a, k = len(positions), len(msg.tasks)
-    held_arr = np.asarray(held, dtype=np.int64).reshape(a)
-    return AuctionView(
-        grid=msg.grid,
-        t=msg.t,
-        queue_capacity=msg.queue,
-        agent_pos=np.asarray(positions, dtype=np.int64).reshape(a, 2),
-        agent_ability=np.asarray(abilities, dtype=np.int64).reshape(a),
-        agent_held=held_arr,
-        agent_eligible=held_arr < msg.queue + 1,
-        slot_valid=np.ones(k, dtype=bool),
-        task_start=np.asarray([t.start for t in msg.tasks], dtype=np.int64).reshape(k, 2),
-        task_end=np.asarray([t.end for t in msg.tasks], dtype=np.int64).reshape(k, 2),
-        task_ability=np.asarray([t.ability for t in msg.tasks], dtype=np.int64),
-        task_deadline=np.asarray([t.deadline for t in msg.tasks], dtype=np.int64),
-        task_create=np.asarray([t.create for t in msg.tasks], dtype=np.int64),
-        max_steps=msg.horizon,
-    )
 
 
 @dataclass

@@ -33,11 +33,11 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from fleetbid.service.vda5050 import models as m
-from fleetbid.service.vda5050.mapping import NodeMap, load_node_map
-from fleetbid.service.vda5050.master import make_client, parse_mqtt_url
-from fleetbid.service.vda5050.topics import HeaderIds, Topics
-from fleetbid.sim.types import ConfigError
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
+from fleetbid.contracts.vda5050 import models as m
+from fleetbid.contracts.vda5050.mapping import NodeMap, load_node_map
+from fleetbid.contracts.vda5050.topics import HeaderIds, Topics
 
 log = logging.getLogger("fleetbid.vda5050_sim")
 

@@ -32,10 +32,10 @@ import numpy as np
 from sqlalchemy import Table, func, insert, select, update
 from sqlalchemy.orm import Session
 
+from fleetbid.contracts import protocol
 from fleetbid.core.auction import apply_lookahead_rule
 from fleetbid.core.dispatchers import DISPATCHERS, dispatch_round, mask_bids
 from fleetbid.core.types import AuctionView
-from fleetbid.service import protocol
 from fleetbid.service.db.models import AMR, BUSY, HELD_STATES, IDLE, QUEUED, AuctionRound, Bid, Task
 from fleetbid.service.db_health import is_unavailable, outage_log
 from fleetbid.service.robots import sweep_offline
@@ -228,7 +228,7 @@ class Auctioneer:
 
     def set_bidder(self, dispatcher: str | None, policy: Path | None, bidding: str | None) -> None:
         """Switch the server-side bidder (a SPEC §5 rule or a policy folder) between rounds."""
-        from fleetbid.robot.bid_generator import load_bidder
+        from fleetbid.core.bidders import load_bidder
 
         with self._round_lock:
             if policy is not None:

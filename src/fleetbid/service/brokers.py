@@ -9,7 +9,7 @@ sends what other threads queued with :meth:`Brokers.send` and :meth:`Brokers.pub
 - Bidding broker: PULL on ``bidding_port`` (robots' bids).
 
 A message that is not JSON, has another protocol version or does not fit the schema of
-:mod:`fleetbid.service.protocol` is dropped, logged and counted (``/api/health``); the server
+:mod:`fleetbid.contracts.protocol` is dropped, logged and counted (``/api/health``); the server
 keeps serving. With ``--auth tokens`` so is a message whose ``token`` is not the robot's own
 (reason ``auth``).
 """
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import zmq
 from pydantic import BaseModel
 
-from fleetbid.service import protocol
+from fleetbid.contracts import protocol
 from fleetbid.service.db_health import is_unavailable, outage_log
 from fleetbid.service.errors import Invalid, ServiceError
 from fleetbid.service.robots import HeartbeatBuffer, Report, flush_heartbeats

@@ -19,10 +19,11 @@ import urllib.request
 from datetime import UTC, datetime
 from typing import Any
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.robot.controller import RobotConfig, run_robot
 from fleetbid.service.settings import Settings, secret
 from fleetbid.sim.generator import generate
-from fleetbid.sim.types import ConfigError, EnvConfig
+from fleetbid.sim.types import EnvConfig
 
 log = logging.getLogger("fleetbid.demo")
 

@@ -20,13 +20,13 @@ from sqlalchemy import select
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.world import WorldMap, load_map
+from fleetbid.core.bidders import load_bidder
 from fleetbid.core.dispatchers import Dispatcher
-from fleetbid.robot.bid_generator import load_bidder
 from fleetbid.service.db.models import ServiceState
 from fleetbid.service.db.session import make_engine, make_sessionmaker, upgrade
 from fleetbid.service.settings import Settings
-from fleetbid.service.world import WorldMap, load_map
-from fleetbid.sim.types import ConfigError
 
 if TYPE_CHECKING:
     from fleetbid.service.vda5050.master import MasterController

@@ -3,7 +3,7 @@
 Everything runs in this one process, so a thousand robots fit on a small machine:
 
 - **robots**: one ZeroMQ DEALER per robot (identity = its id) on the server's Command broker,
-  speaking the robot protocol of :mod:`fleetbid.service.protocol` as ``fleetbid robot`` does:
+  speaking the robot protocol of :mod:`fleetbid.contracts.protocol` as ``fleetbid robot`` does:
   ``register``, a ``heartbeat`` every ``1 / hz`` seconds (position, status, odometer, held task
   ids), ``task_update`` (``picked_up``, ``completed``) resent until ``update_ack``; they obey
   ``assign``, ``cancel``, ``sync``, ``pause``/``resume`` and ``error``. Motion is simulated by
@@ -43,11 +43,11 @@ import httpx
 import numpy as np
 import zmq
 
+from fleetbid.contracts import protocol
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.auction import apply_lookahead_rule
+from fleetbid.core.bidders import announce_view
 from fleetbid.core.dispatchers import auction_bids, mask_bids
-from fleetbid.robot.receiver import announce_view
-from fleetbid.service import protocol
-from fleetbid.sim.types import ConfigError
 
 log = logging.getLogger("fleetbid.loadtest")
 

@@ -18,8 +18,8 @@ from typing import cast
 from sqlalchemy import Table, bindparam, select, update
 from sqlalchemy.orm import Session
 
-from fleetbid.robot.controller import BACKOFF_MAX_S
-from fleetbid.service import protocol
+from fleetbid.contracts import protocol
+from fleetbid.contracts.protocol import BACKOFF_MAX_S
 from fleetbid.service.db.models import (
     AMR,
     ASSIGNED,

@@ -9,8 +9,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.service.settings import Settings, is_loopback
-from fleetbid.sim.types import ConfigError
 
 
 @contextmanager

@@ -17,7 +17,7 @@ from typing import cast
 from sqlalchemy import Table, bindparam, func, insert, select, update
 from sqlalchemy.orm import Session
 
-from fleetbid.service import protocol
+from fleetbid.contracts import protocol
 from fleetbid.service.db.models import (
     AMR,
     ASSIGNED,

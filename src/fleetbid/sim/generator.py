@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from fleetbid.sim.types import ConfigError, EnvConfig, Instance
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.sim.types import EnvConfig, Instance
 
 POSITION_STREAM = 0
 TASK_STREAM = 1

@@ -11,19 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-import numpy.typing as npt
-
-IntArray = npt.NDArray[np.int64]
-
-
-class ConfigError(ValueError):
-    """Bad configuration or scenario; the message names the field and the reason."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        super().__init__(f"{field}: {reason}")
-        self.field = field
-        self.reason = reason
+from fleetbid.contracts.arrays import IntArray
+from fleetbid.contracts.errors import ConfigError
 
 
 def mean_manhattan(width: int, height: int) -> float:

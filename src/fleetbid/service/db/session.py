@@ -14,7 +14,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleetbid.sim.types import ConfigError
+from fleetbid.contracts.errors import ConfigError
 
 DRIVERS = {
     "mysql": "mysql+pymysql",

@@ -26,23 +26,21 @@ from __future__ import annotations
 
 import logging
 import queue
-import ssl
 import threading
 import time
 import uuid
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
-from urllib.parse import urlparse
 
 from pydantic import BaseModel
 from sqlalchemy import select
 
-from fleetbid.service import protocol
-from fleetbid.service.db.models import AMR, ASSIGNED, HELD_STATES, OFFLINE, PICKED_UP, REMOVED, Task
-from fleetbid.service.settings import secret
-from fleetbid.service.vda5050 import models as m
-from fleetbid.service.vda5050.mapping import (
+from fleetbid.contracts import protocol
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
+from fleetbid.contracts.vda5050 import models as m
+from fleetbid.contracts.vda5050.mapping import (
     NodeMap,
     build_order,
     drop_id,
@@ -50,8 +48,9 @@ from fleetbid.service.vda5050.mapping import (
     pick_id,
     task_of_order,
 )
-from fleetbid.service.vda5050.topics import HeaderIds, Topics
-from fleetbid.sim.types import ConfigError
+from fleetbid.contracts.vda5050.topics import HeaderIds, Topics
+from fleetbid.service.db.models import AMR, ASSIGNED, HELD_STATES, OFFLINE, PICKED_UP, REMOVED, Task
+from fleetbid.service.settings import secret
 
 if TYPE_CHECKING:
     from fleetbid.service.fleet import Fleet
@@ -61,35 +60,6 @@ log = logging.getLogger("fleetbid.service.vda5050")
 TICK_S = 0.05
 REPORT_EVERY_S = 0.25
 CANCEL_GRACE_S = 3.0  # an idle vehicle that never answers a cancelOrder is free after this
-
-
-def parse_mqtt_url(url: str) -> tuple[str, int, bool]:
-    """``mqtt://HOST[:PORT]`` or ``mqtts://…`` → ``(host, port, tls)``; ``ConfigError``."""
-    u = urlparse(url)
-    if u.scheme not in ("mqtt", "mqtts", "tcp", "ssl") or not u.hostname:
-        raise ConfigError("--mqtt", f"expected mqtt://HOST:PORT, got {url!r}")
-    tls = u.scheme in ("mqtts", "ssl")
-    try:
-        port = u.port or (8883 if tls else 1883)
-    except ValueError:
-        raise ConfigError("--mqtt", f"bad port in {url!r}") from None
-    return u.hostname, port, tls
-
-
-def make_client(
-    client_id: str, user: str | None, password: str | None, tls: bool, ca: str | None = None
-) -> Any:
-    import paho.mqtt.client as mqtt
-
-    client = mqtt.Client(
-        mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv311
-    )
-    if user:
-        client.username_pw_set(user, password)
-    if tls:
-        client.tls_set(ca_certs=ca, cert_reqs=ssl.CERT_REQUIRED)
-    client.reconnect_delay_set(min_delay=1, max_delay=2)
-    return client
 
 
 @dataclass

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Query, Response, status
 from sqlalchemy import text
 
 from fleetbid import __version__
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.service import robots
 from fleetbid.service.api.deps import FleetDep
 from fleetbid.service.auctioneer import recent_rounds
@@ -27,7 +28,6 @@ from fleetbid.service.schemas import (
     RoundMatrix,
     RoundPublic,
 )
-from fleetbid.sim.types import ConfigError
 
 router = APIRouter(tags=["system"])
 

@@ -17,9 +17,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from fleetbid.service.vda5050 import models as m
-from fleetbid.service.world import Cell, WorldMap, load_map
-from fleetbid.sim.types import ConfigError
+from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.vda5050 import models as m
+from fleetbid.contracts.world import Cell, WorldMap, load_map
 
 
 class NodeMap:

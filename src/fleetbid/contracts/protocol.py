@@ -29,6 +29,11 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 VERSION = 1
 
+# A robot's ZeroMQ reconnect interval doubles from BACKOFF_MIN_S up to BACKOFF_MAX_S; the server
+# waits that long before it calls a silent robot offline.
+BACKOFF_MIN_S = 0.5
+BACKOFF_MAX_S = 10.0
+
 Cell = tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]]
 Position = tuple[float, float]
 RobotId = Annotated[str, Field(min_length=1, max_length=64)]

@@ -11,15 +11,20 @@ so the robot-side and server-side paths share one interface and one award rule. 
   trained for is not enforced here.
 
 :func:`load_bidder` is the one entry point for both the robot agent and the server; every
-problem is a :class:`~fleetbid.sim.types.ConfigError` naming ``--policy`` or ``--dispatcher``.
+problem is a :class:`~fleetbid.contracts.errors.ConfigError` naming ``--policy`` or
+``--dispatcher``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
+from fleetbid.contracts import protocol
+from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.dispatchers import DISPATCHERS, Dispatcher
-from fleetbid.sim.types import ConfigError
+from fleetbid.core.types import AuctionView
 
 
 def load_policy_bidder(folder: Path) -> Dispatcher:
@@ -49,3 +54,32 @@ def load_bidder(name: str | None, policy: Path | None) -> Dispatcher:
         known = ", ".join(sorted(DISPATCHERS))
         raise ConfigError("--dispatcher", f"unknown bidder {name!r} (known: {known})")
     return DISPATCHERS[name]
+
+
+def announce_view(
+    msg: protocol.Announce,
+    positions: list[tuple[int, int]],
+    abilities: list[int],
+    held: list[int],
+) -> AuctionView:
+    """The :class:`AuctionView` of a round announcement for some robots (their effective
+    positions, abilities and numbers of tasks held): what an on-board bidder bids on. A robot
+    that holds N + 1 tasks is not eligible."""
+    a, k = len(positions), len(msg.tasks)
+    held_arr = np.asarray(held, dtype=np.int64).reshape(a)
+    return AuctionView(
+        grid=msg.grid,
+        t=msg.t,
+        queue_capacity=msg.queue,
+        agent_pos=np.asarray(positions, dtype=np.int64).reshape(a, 2),
+        agent_ability=np.asarray(abilities, dtype=np.int64).reshape(a),
+        agent_held=held_arr,
+        agent_eligible=held_arr < msg.queue + 1,
+        slot_valid=np.ones(k, dtype=bool),
+        task_start=np.asarray([t.start for t in msg.tasks], dtype=np.int64).reshape(k, 2),
+        task_end=np.asarray([t.end for t in msg.tasks], dtype=np.int64).reshape(k, 2),
+        task_ability=np.asarray([t.ability for t in msg.tasks], dtype=np.int64),
+        task_deadline=np.asarray([t.deadline for t in msg.tasks], dtype=np.int64),
+        task_create=np.asarray([t.create for t in msg.tasks], dtype=np.int64),
+        max_steps=msg.horizon,
+    )

@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from fleetbid.sim.types import ConfigError
+from fleetbid.contracts.errors import ConfigError
 
 Cell = tuple[int, int]
 
@@ -107,7 +107,7 @@ def parse_map(data: Any, name: str = "map") -> WorldMap:
 def load_map(path: Path | None) -> WorldMap:
     """The map in ``path``, or the packaged default (the report's 10 × 10 grid)."""
     if path is None:
-        text = resources.files("fleetbid.service").joinpath("maps/default.json").read_text()
+        text = resources.files("fleetbid.contracts").joinpath("maps/default.json").read_text()
         return parse_map(json.loads(text), "default")
     try:
         text = Path(path).read_text()
