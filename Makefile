@@ -7,6 +7,8 @@ OUT ?= out
 
 .PHONY: install run test lint format bench clean
 
+# .[dev]: the base install (service, robot agent) with every extra (learn, experiments) and the
+# test tools; `pip install fleetbid` alone gives the service and the robot agent without JAX.
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "fleetbid needs Python 3.11+"'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)

@@ -26,7 +26,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import serve_process, write_result
-from fleetbid.service.loadtest import LoadConfig, render, run
+from fleetbid.programs.loadtest import LoadConfig, render, run
 
 TARGET_P99_MS = 100.0
 

@@ -37,18 +37,20 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, write_result
 from fleetbid.experiments import sweep
+from fleetbid.experiments.grid import DEFAULT_GRID, REPORT_GRID, Grid, Plan
+from fleetbid.experiments.results import read_results, same_results
 from fleetbid.experiments.sweep_ray import LocalCluster, run_ray
 
 TARGET_S = 30 * 60
-SUBSET = sweep.Grid(agents=(4, 10, 20), tasks=(20, 1000), lookahead=(10,), queue=(2,))
-MERGING = sweep.Grid(agents=(4,), tasks=(20, 1000), lookahead=(1, 20), queue=(0, 1, 2, 3, 4))
+SUBSET = Grid(agents=(4, 10, 20), tasks=(20, 1000), lookahead=(10,), queue=(2,))
+MERGING = Grid(agents=(4,), tasks=(20, 1000), lookahead=(1, 20), queue=(0, 1, 2, 3, 4))
 
 
 def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def measure(plan: sweep.Plan, backend: Any, info: dict[str, Any]) -> dict[str, Any]:
+def measure(plan: Plan, backend: Any, info: dict[str, Any]) -> dict[str, Any]:
     load_before = _load()
     t0 = time.perf_counter()
     result = sweep.run_sweep(plan, backend, info, log=lambda m: print(m, flush=True))
@@ -67,12 +69,12 @@ def measure(plan: sweep.Plan, backend: Any, info: dict[str, Any]) -> dict[str, A
     }
 
 
-def merging(workers: int, folder: Path, episodes: int | None, grid: sweep.Grid) -> dict[str, Any]:
+def merging(workers: int, folder: Path, episodes: int | None, grid: Grid) -> dict[str, Any]:
     """``grid`` with and without merging, side by side in this run."""
     out: dict[str, Any] = {"runs": [r.name for r in grid.runs()], "workers": workers}
     out["episodes"] = episodes or "the preset's"
     for label, merge in (("merged", True), ("one_program_a_run", False)):
-        plan = sweep.Plan(grid, "report", (0,), episodes, {}, folder / label, "bench", merge=merge)
+        plan = Plan(grid, "report", (0,), episodes, {}, folder / label, "bench", merge=merge)
         res = measure(plan, sweep.run_local(workers), {"backend": "local", "merge": merge})
         out[label] = {k: v for k, v in res.items() if k != "run_wall_s"}
         # worker-seconds per (A, M, K) cell: a group's wall time is each member's wall_s
@@ -87,8 +89,8 @@ def merging(workers: int, folder: Path, episodes: int | None, grid: sweep.Grid) 
         for c, w in out["merged"]["cell_worker_s"].items()
     }
     out["speedup"] = round(out["one_program_a_run"]["wall_s"] / out["merged"]["wall_s"], 2)
-    out["same_results"] = sweep.same_results(
-        sweep.read_results(folder / "merged"), sweep.read_results(folder / "one_program_a_run")
+    out["same_results"] = same_results(
+        read_results(folder / "merged"), read_results(folder / "one_program_a_run")
     )
     return out
 
@@ -101,9 +103,7 @@ def batching(workers: int, episodes: int) -> dict[str, Any]:
         for label, seeds_sets in (("vmap_1_process", [(0, 1)]), ("2_processes", [(0,), (1,)])):
             tasks = []
             for i, seeds in enumerate(seeds_sets):
-                plan = sweep.Plan(
-                    sweep.DEFAULT_GRID, "report", seeds, episodes, {}, Path(d) / label
-                )
+                plan = Plan(DEFAULT_GRID, "report", seeds, episodes, {}, Path(d) / label)
                 (spec, cfg) = plan.configs()[0]
                 tasks.append(
                     {
@@ -144,8 +144,8 @@ def main() -> None:
     )
     args = ap.parse_args()
     parts = set(args.parts.split(","))
-    grid = sweep.REPORT_GRID if args.subset == "full" else SUBSET
-    scale = len(sweep.REPORT_GRID.runs()) / len(grid.runs())
+    grid = REPORT_GRID if args.subset == "full" else SUBSET
+    scale = len(REPORT_GRID.runs()) / len(grid.runs())
     payload: dict[str, Any] = {
         "grid": "report" if args.subset == "full" else "subset",
         "measured_runs": [r.name for r in grid.runs()],
@@ -161,7 +161,7 @@ def main() -> None:
         for part in ("local", "ray"):
             if part not in parts:
                 continue
-            plan = sweep.Plan(
+            plan = Plan(
                 grid,
                 "report",
                 (0,),

@@ -12,7 +12,7 @@ Writes ``bench/results/train.json``. The PyTorch loop needs the ``bench`` extra
 What is compared, on the report preset (4A20T_K5_N0, the §6 features, MLP 15 → 64 → 64 → 11,
 replay 1000, minibatch 64, one Adam step per environment step, ε-greedy per (agent, slot)):
 
-- ``jax``: :mod:`fleetbid.learn.dqn`, one compiled program per chunk of episodes; steady-state
+- ``jax``: :mod:`fleetbid.learn.trainer`, one compiled program per chunk of episodes; steady-state
   environment steps per second after compilation, for 1 seed and for several seeds at once;
 - ``torch``: the same learner written the conventional way, as the report's Keras loop works: the
   PettingZoo ``ParallelEnv`` (over the reference simulator) stepped from Python, the network
@@ -34,15 +34,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, write_result
-from fleetbid.learn import dqn
+from fleetbid.learn.config import make_config
+from fleetbid.learn.runner import run_training, seeds_instances
+from fleetbid.learn.trainer import init_states, make_trainer
 
 
 def report_wall_time(network: str, episodes: int) -> dict[str, Any]:
     """``fleetbid train --preset report`` as a user runs it: compile, train, validate, export."""
-    cfg = dqn.make_config("report", network=network, episodes=episodes)
+    cfg = make_config("report", network=network, episodes=episodes)
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
-        summary = dqn.run_training(cfg, Path(out), log=lambda _m: None)
+        summary = run_training(cfg, Path(out), log=lambda _m: None)
         wall = time.perf_counter() - t0
     return {
         "network": network,
@@ -65,7 +67,7 @@ class JaxMeter:
     CHUNK = 10
 
     def __init__(self, seeds: int) -> None:
-        cfg = dqn.make_config(
+        cfg = make_config(
             "report",
             seeds=tuple(range(seeds)),
             chunk=self.CHUNK,
@@ -73,10 +75,10 @@ class JaxMeter:
             val_episodes=0,
         )
         self.cfg, self.seeds = cfg, seeds
-        trainer = dqn.make_trainer(cfg)
+        trainer = make_trainer(cfg)
         run = jax.jit(trainer.make_run(seeds))
-        self.ts = dqn.init_states(cfg, trainer)
-        insts = dqn.seeds_instances(cfg, 0, self.CHUNK)
+        self.ts = init_states(cfg, trainer)
+        insts = seeds_instances(cfg, 0, self.CHUNK)
         t0 = time.perf_counter()
         self.compiled = run.lower(self.ts, insts).compile()
         self.compile_s = time.perf_counter() - t0
@@ -88,7 +90,7 @@ class JaxMeter:
     def measure(self, episodes: int) -> dict[str, Any]:
         steps, elapsed, rates = 0, 0.0, []
         for _ in range(0, episodes, self.CHUNK):
-            insts = dqn.seeds_instances(self.cfg, self.first, self.CHUNK)
+            insts = seeds_instances(self.cfg, self.first, self.CHUNK)
             t0 = time.perf_counter()
             self.ts, out = self.compiled(self.ts, insts)
             jax.block_until_ready(out)
@@ -124,7 +126,7 @@ def torch_throughput(steps: int, threads: int, per_decision: bool = False) -> di
     from fleetbid.core.auction import NUM_LEVELS
     from fleetbid.core.observation import NUM_FEATURES
 
-    cfg = dqn.make_config("report")
+    cfg = make_config("report")
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
 

@@ -150,6 +150,18 @@ def test_evaluate__table_and_plot_written(tmp_path, capsys):
         (["evaluate", "--agents", "x"], "--agents"),
         (["evaluate", "--no-such-option"], "No such option"),
         (["evaluate", "--scenario", "/nonexistent/file.json"], "cannot read"),
+        (["evaluate", "--seed", "-1"], "--seed"),
+        (["evaluate", "--seed", "-1", "--bound-episodes", "2"], "--seed"),
+        (["train", "--seed", "-1"], "--seed"),
+        (["render", "--seed", "-1"], "--seed"),
+        (["bound", "--seed", "-1"], "--seed"),
+        (["bound", "--episode", "-1"], "--episode"),
+        (["render", "--episode", "-1"], "--episode"),
+        (["report", "/nonexistent", "--eval-seed", "-1"], "--eval-seed"),
+        (["robot", "--id", "r", "--seed", "-1"], "--seed"),
+        (["demo", "--seed", "-1"], "--seed"),
+        (["demo", "--vda5050", "-1"], "--vda5050"),
+        (["loadtest", "--seed", "-1"], "--seed"),
     ],
 )
 def test_cli__bad_input_exits_2_with_one_line(args, needle, capsys):
@@ -202,6 +214,51 @@ def test_cli__console_script_runs_and_help_works():
     )
     assert proc.returncode == 2
     assert proc.stderr.strip() == "fleetbid: error: --lookahead: K must be >= 1, got 0"
+
+
+RESEARCH_LIBRARIES = (
+    "jax",
+    "optax",
+    "ray",
+    "ortools",
+    "matplotlib",
+    "pyarrow",
+    "gymnasium",
+    "pettingzoo",
+)
+
+
+def test_cli__fleet_commands_import_no_research_library() -> None:
+    """A robot agent runs where JAX and the research libraries are missing: the fleet commands
+    (their help, and serve up to its first bad option) must not import them."""
+    code = f"""
+import contextlib, io, sys
+from fleetbid.cli import main
+calls = [["serve", "--help"], ["robot", "--help"], ["token", "--help"],
+         ["vda5050-sim", "--help"], ["serve", "--dispatcher", "nope"]]
+with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+    codes = [main(args) for args in calls]
+print(codes)
+print(",".join(m for m in {RESEARCH_LIBRARIES!r} if m in sys.modules))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    codes, loaded = proc.stdout.splitlines()[-2:]
+    assert codes == "[0, 0, 0, 0, 2]"
+    assert loaded == "", f"imported {loaded}"
+
+
+def test_cli__serve_and_demo_share_the_server_options() -> None:
+    import typer.main
+
+    from fleetbid.cli import app
+
+    group = typer.main.get_command(app)
+    serve, demo = (group.commands[n] for n in ("serve", "demo"))  # type: ignore[attr-defined]
+    demo_params = {p.name: p for p in demo.params}
+    for p in serve.params:
+        q = demo_params[p.name]
+        assert (q.opts, q.default, q.help, q.envvar) == (p.opts, p.default, p.help, p.envvar)
 
 
 def test_bound__json_brackets_the_solver_between_bounds(capsys):

@@ -8,12 +8,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from fleetbid.contracts.version import __version__
 from fleetbid.core.auction import lookahead_auction
 
 if TYPE_CHECKING:
     from fleetbid.sim.pettingzoo_env import make_env
-
-__version__ = "0.1.0"
 
 __all__ = ["__version__", "lookahead_auction", "make_env"]
 

@@ -1,5 +1,5 @@
-"""Fixtures of the dashboard tests, defined in :mod:`dashboard_support`."""
+"""Fixtures of the dashboard tests, defined in :mod:`support.dashboard`."""
 
-from dashboard_support import browser, demo, page, phone, runs_dir
+from support.dashboard import browser, demo, page, phone, runs_dir
 
 __all__ = ["browser", "demo", "page", "phone", "runs_dir"]

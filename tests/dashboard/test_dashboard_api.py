@@ -8,7 +8,9 @@ import json
 from typing import Any
 
 import httpx
-from dashboard_support import Demo, wait_until
+
+from support.common import wait_until
+from support.dashboard import Demo
 
 
 def test_pages__served_by_fleetbid_itself(demo: Demo) -> None:

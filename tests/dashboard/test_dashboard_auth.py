@@ -18,7 +18,9 @@ from typing import Any
 
 import httpx
 import pytest
-from dashboard_support import DESKTOP, Page, free_port, wait_until
+
+from support.common import free_port, wait_until
+from support.dashboard import DESKTOP, Page
 
 
 @pytest.fixture

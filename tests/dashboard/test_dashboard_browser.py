@@ -10,7 +10,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from dashboard_support import PHONE, ROBOTS, SHOTS, Demo, Page, wait_until
+
+from support.common import wait_until
+from support.dashboard import PHONE, ROBOTS, SHOTS, Demo, Page
 
 LIVE = "body[data-updates]"
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from fleetbid.cli import main
-from fleetbid.experiments.report import RESULT_COLUMNS, ema, seed_band
-from fleetbid.learn.dqn import METRIC_COLUMNS
+from fleetbid.contracts.runs import METRIC_COLUMNS, RESULT_COLUMNS
+from fleetbid.experiments.report_data import ema, seed_band
 
 AGENTS = (4, 10)
 LOOKAHEADS = (1, 5)
@@ -270,7 +270,7 @@ def test_report__bad_input_exits_2_with_one_line(tmp_path, capsys):
 def test_report__held_out_comparison_with_a_tiny_policy(tmp_path, capsys):
     from fleetbid.core.auction import NUM_LEVELS
     from fleetbid.core.policy import OBSERVATIONS, POLICY_FORMAT, POLICY_VERSION
-    from fleetbid.learn.dqn import DQNConfig
+    from fleetbid.learn.config import DQNConfig
 
     root = tmp_path / "sweep"
     run = root / "runs" / "2A5T_K5_N0"

@@ -20,8 +20,12 @@ import pyarrow.parquet as pq
 import pytest
 
 from fleetbid.cli import main
+from fleetbid.contracts.runs import CHECKPOINT, METRIC_COLUMNS, SUMMARY
 from fleetbid.experiments import sweep
-from fleetbid.learn import dqn
+from fleetbid.experiments.grid import REPORT_GRID, Grid, Plan, load_grid, make_grid
+from fleetbid.experiments.results import same_results
+from fleetbid.learn.config import DQNConfig, load_config, make_config
+from fleetbid.learn.runner import ChunkReport, run_group, run_training
 
 # 2 × 1 × 2 × 1 = 4 tiny runs; 4 episodes in chunks of 2 (so that a run can stop half way),
 # no validation: a few seconds per run
@@ -50,21 +54,21 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_grid__report_grid_is_the_reports_120_runs() -> None:
-    runs = sweep.REPORT_GRID.runs()
+    runs = REPORT_GRID.runs()
     assert len(runs) == 120 and len({r.name for r in runs}) == 120
     assert runs[0].name == "4A20T_K1_N0" and runs[-1].name == "20A1000T_K20_N4"
-    plan = sweep.Plan(sweep.REPORT_GRID, "report", (0,), None, {}, Path("x"))
+    plan = Plan(REPORT_GRID, "report", (0,), None, {}, Path("x"))
     episodes = {spec.name: cfg.episodes for spec, cfg in plan.configs()}
     assert episodes["4A20T_K5_N0"] == 1000 and episodes["10A1000T_K20_N4"] == 50
     assert set(episodes.values()) == {1000, 50}
 
 
 def test_plan__one_seed_runs_skip_the_trainers_validation_unless_set() -> None:
-    one = sweep.Plan(sweep.REPORT_GRID, "report", (0,), None, {}, Path("x")).configs()
+    one = Plan(REPORT_GRID, "report", (0,), None, {}, Path("x")).configs()
     assert {cfg.val_episodes for _, cfg in one} == {0}
-    two = sweep.Plan(sweep.REPORT_GRID, "report", (0, 1), None, {}, Path("x")).configs()
-    assert {cfg.val_episodes for _, cfg in two} == {dqn.DQNConfig().val_episodes}
-    asked = sweep.Plan(sweep.REPORT_GRID, "report", (0,), None, {"val_episodes": 4}, Path("x"))
+    two = Plan(REPORT_GRID, "report", (0, 1), None, {}, Path("x")).configs()
+    assert {cfg.val_episodes for _, cfg in two} == {DQNConfig().val_episodes}
+    asked = Plan(REPORT_GRID, "report", (0,), None, {"val_episodes": 4}, Path("x"))
     assert {cfg.val_episodes for _, cfg in asked.configs()} == {4}
 
 
@@ -114,16 +118,14 @@ def _not_zombie(pid: int) -> bool:
 def test_grid__file_and_list_flags(tmp_path: Path) -> None:
     yml = tmp_path / "g.yaml"
     yml.write_text("agents: [4, 10]\ntasks: 20\nlookahead: [1, 5]\n")
-    grid = sweep.make_grid(str(yml), {"queue": "0,2", "agents": None})
-    assert grid == sweep.Grid((4, 10), (20,), (1, 5), (0, 2))
+    grid = make_grid(str(yml), {"queue": "0,2", "agents": None})
+    assert grid == Grid((4, 10), (20,), (1, 5), (0, 2))
     assert [r.name for r in grid.runs()][:3] == ["4A20T_K1_N0", "4A20T_K1_N2", "4A20T_K5_N0"]
     js = tmp_path / "g.json"
     js.write_text(json.dumps({"queue": [3]}))
-    assert sweep.load_grid(str(js)) == sweep.Grid((4,), (20,), (5,), (3,))
-    assert sweep.make_grid("report", {"agents": "4", "tasks": "20"}).runs()[0].name == (
-        "4A20T_K1_N0"
-    )
-    assert len(sweep.make_grid("report", {"agents": "4"}).runs()) == 40
+    assert load_grid(str(js)) == Grid((4,), (20,), (5,), (3,))
+    assert make_grid("report", {"agents": "4", "tasks": "20"}).runs()[0].name == ("4A20T_K1_N0")
+    assert len(make_grid("report", {"agents": "4"}).runs()) == 40
 
 
 # --------------------------------------------------------------------------- end to end
@@ -153,7 +155,7 @@ def test_sweep__run_folders_and_sweep_json(swept: Path) -> None:
 def test_sweep__results_table_is_every_run_seed_episode(swept: Path) -> None:
     table = pq.read_table(swept / "results.parquet")
     columns = ["run", "agents", "tasks", "lookahead", "queue", "preset", "seed"]
-    assert table.column_names == [*columns, *dqn.METRIC_COLUMNS]
+    assert table.column_names == [*columns, *METRIC_COLUMNS]
     assert table.num_rows == 4 * 1 * 4
     data = table.to_pydict()
     assert data["run"] == [n for n in NAMES for _ in range(4)]
@@ -179,14 +181,14 @@ def test_sweep__resume_skips_finished_continues_partial_reports_crash(
     before = pq.read_table(swept / "results.parquet")
     # a run stopped after its first chunk of 2 episodes (what Ctrl-C or a kill leaves)
     partial = out / "runs" / "2A6T_K2_N1"
-    cfg = dqn.load_config(partial)
+    cfg = load_config(partial)
     shutil.rmtree(partial)
 
-    def stop(report: dqn.ChunkReport) -> None:
+    def stop(report: ChunkReport) -> None:
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        dqn.run_training(cfg, partial, on_chunk=stop, log=lambda _m: None)
+        run_training(cfg, partial, on_chunk=stop, log=lambda _m: None)
     assert len(_rows(partial / "seed_0" / "metrics.csv")) == 2
     # a run that crashes: its folder cannot be created
     broken = out / "runs" / "3A6T_K1_N1"
@@ -209,7 +211,7 @@ def test_sweep__resume_skips_finished_continues_partial_reports_crash(
     assert after.num_rows == 12 and "3A6T_K1_N1" not in set(after.column("run").to_pylist())
     # the resumed run continued exactly as the uninterrupted one
     keep = [r != "3A6T_K1_N1" for r in before.column("run").to_pylist()]
-    assert sweep.same_results(after, before.filter(keep))
+    assert same_results(after, before.filter(keep))
 
 
 def test_sweep__killed_sweep_continues_where_it_stopped(tmp_path: Path) -> None:
@@ -281,13 +283,13 @@ def test_sweep__runs_differing_in_n_share_a_program_and_equal_each_run_alone(
         (n, "done", "2A6T_K2_N[0,1,2]") for n in MERGED_NAMES
     ]
     for name in MERGED_NAMES:
-        summary = json.loads((merged / "runs" / name / dqn.SUMMARY).read_text())
+        summary = json.loads((merged / "runs" / name / SUMMARY).read_text())
         assert summary["trained_with"] == MERGED_NAMES and summary["batched"] is True
     # each run trained alone (the batched program of its own seeds) gives the same, bit for bit
     for name in ("2A6T_K2_N0", "2A6T_K2_N2"):
-        cfg = dqn.load_config(merged / "runs" / name)
+        cfg = load_config(merged / "runs" / name)
         alone = tmp_path / name
-        dqn.run_group([cfg], [alone], log=lambda _m: None, batched=True)
+        run_group([cfg], [alone], log=lambda _m: None, batched=True)
         _same_run_files(merged / "runs" / name, alone, cfg.seeds)
     # the runs really differ (N is each run's own, not the group's largest)
     results = pq.read_table(merged / "results.parquet")
@@ -301,26 +303,26 @@ def test_sweep__no_merge_trains_each_run_in_its_own_program(tmp_path: Path) -> N
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["merge"] is False
     assert [(r["status"], r["group"]) for r in meta["runs"]] == [("done", None)] * 3
-    summary = json.loads((out / "runs" / "2A6T_K2_N1" / dqn.SUMMARY).read_text())
+    summary = json.loads((out / "runs" / "2A6T_K2_N1" / SUMMARY).read_text())
     assert summary["trained_with"] == ["2A6T_K2_N1"]
 
 
 def test_sweep__interrupted_group_resumes_as_the_straight_one(merged: Path, tmp_path: Path) -> None:
     out = tmp_path / "r"
-    cfgs = [dqn.load_config(merged / "runs" / n) for n in MERGED_NAMES]
+    cfgs = [load_config(merged / "runs" / n) for n in MERGED_NAMES]
     folders = [out / "runs" / n for n in MERGED_NAMES]
 
-    def stop(report: dqn.ChunkReport) -> None:
+    def stop(report: ChunkReport) -> None:
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):  # Ctrl-C after the group's first chunk
-        dqn.run_group(cfgs, folders, on_chunk=stop, log=lambda _m: None, batched=True)
+        run_group(cfgs, folders, on_chunk=stop, log=lambda _m: None, batched=True)
     for f in folders:
-        assert len(_rows(f / "seed_1" / "metrics.csv")) == 2 and (f / dqn.CHECKPOINT).is_file()
+        assert len(_rows(f / "seed_1" / "metrics.csv")) == 2 and (f / CHECKPOINT).is_file()
     assert main(["sweep", *MERGED, "--out", str(out)]) == 0
     meta = json.loads((out / "sweep.json").read_text())
     assert [(r["status"], r["resumed_from"]) for r in meta["runs"]] == [("done", 2)] * 3
-    assert sweep.same_results(
+    assert same_results(
         pq.read_table(out / "results.parquet"), pq.read_table(merged / "results.parquet")
     )
 
@@ -329,7 +331,7 @@ def test_group_tasks__runs_differing_only_in_n_become_one_task_longest_first() -
     def task(
         name: str, queue: int, cost: float, episodes: int = 10, k: int = 5
     ) -> tuple[dict[str, Any], float]:
-        cfg = dqn.make_config("report", lookahead=k, queue=queue, episodes=episodes)
+        cfg = make_config("report", lookahead=k, queue=queue, episodes=episodes)
         return {"name": name, "config": cfg.to_json(), "out": name, "resume": False}, cost
 
     made = [
@@ -348,10 +350,10 @@ def test_group_tasks__runs_differing_only_in_n_become_one_task_longest_first() -
 
 
 def test_run_group__refuses_runs_that_differ_in_more_than_n(tmp_path: Path) -> None:
-    a = dqn.make_config("report", agents=2, tasks=6, lookahead=2, queue=0, episodes=2)
-    b = dqn.make_config("report", agents=2, tasks=6, lookahead=1, queue=1, episodes=2)
+    a = make_config("report", agents=2, tasks=6, lookahead=2, queue=0, episodes=2)
+    b = make_config("report", agents=2, tasks=6, lookahead=1, queue=1, episodes=2)
     with pytest.raises(ValueError, match="differ only in N"):
-        dqn.run_group([a, b], [tmp_path / "a", tmp_path / "b"], log=lambda _m: None)
+        run_group([a, b], [tmp_path / "a", tmp_path / "b"], log=lambda _m: None)
 
 
 # --------------------------------------------------------------------------- bad input

@@ -116,8 +116,10 @@ def test_train__ctrl_c_leaves_a_resumable_checkpoint(tmp_path: Path) -> None:
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
     assert f"fleetbid train --resume {out}" in err
-    from fleetbid.learn import dqn
+    from fleetbid.learn.config import load_config
+    from fleetbid.learn.run_folder import load_checkpoint
+    from fleetbid.learn.trainer import abstract_states
 
-    cfg = dqn.load_config(out)
-    done = int(dqn.load_checkpoint(out / "checkpoint.npz", dqn.abstract_states(cfg)).episode[0])
+    cfg = load_config(out)
+    done = int(load_checkpoint(out / "checkpoint.npz", abstract_states(cfg)).episode[0])
     assert done >= 2 and done % 2 == 0

@@ -14,8 +14,17 @@ import pytest
 
 from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.policy import load_policy, weight_shapes
-from fleetbid.learn import dqn
+from fleetbid.learn.config import DQNConfig, load_config, make_config
+from fleetbid.learn.run_folder import load_checkpoint, save_checkpoint
+from fleetbid.learn.runner import (
+    ChunkReport,
+    episode_instances,
+    run_training,
+    seeds_instances,
+    select_device,
+)
 from fleetbid.learn.tensorboard import read_scalars
+from fleetbid.learn.trainer import epsilon, init_states, make_optimizer, make_train, make_trainer
 from fleetbid.sim import env
 from fleetbid.sim.metrics import METRICS
 
@@ -33,31 +42,31 @@ TINY = {
 
 
 def test_report_preset__hyper_parameters_are_the_reports() -> None:
-    cfg = dqn.make_config("report")
+    cfg = make_config("report")
     assert cfg.network == "mlp" and cfg.observation == "features"
     assert (cfg.learning_rate, cfg.adam_b1, cfg.adam_b2, cfg.adam_eps) == (1e-3, 0.9, 0.999, 1e-7)
     assert cfg.buffer_size == 1000
     assert cfg.updates_per_step == 1 and cfg.num_envs == 1  # one gradient step per env step
     assert cfg.target_update_episodes == 5 and cfg.target_update_steps == 0
     assert cfg.same_task_set  # the same task set every episode, fresh initial positions
-    assert cfg.episodes == 1000 and dqn.make_config("report", tasks=1000).episodes == 50
+    assert cfg.episodes == 1000 and make_config("report", tasks=1000).episodes == 50
     assert cfg.loss == "mse" and not cfg.double_dqn and cfg.reward_mode == "agent"
     assert cfg.decoding == "slot" and cfg.wait_penalty == 0.0 and cfg.reward_scale == 1.0
     # one network shared by all agents, 11 linear outputs
     spec = cfg.net_spec()
     shapes = weight_shapes(spec.meta())
-    assert shapes == weight_shapes(dqn.make_config("report", agents=10).net_spec().meta())
+    assert shapes == weight_shapes(make_config("report", agents=10).net_spec().meta())
     assert shapes[f"W{len(cfg.hidden)}"][1] == 11
     q = jax.numpy.ones((3, spec.num_features)) @ jax.numpy.ones(shapes["W0"])
     assert q.shape == (3, shapes["W0"][1])
     # ε decays once per episode, from eps_start to eps_end at 80% of the run
-    eps = [float(dqn.epsilon(cfg, e)) for e in (0, 1, 400, 800, 999)]
+    eps = [float(epsilon(cfg, e)) for e in (0, 1, 400, 800, 999)]
     assert eps[0] == 1.0 and eps[0] > eps[1] > eps[2] > eps[3]
     assert eps[3] == pytest.approx(0.01) and eps[4] == pytest.approx(0.01)
     # the optimiser is Adam with the report's values
     params = {"w": jnp.ones(3)}
     grads = {"w": jnp.asarray([0.5, -1.0, 2.0])}
-    ours = dqn.make_optimizer(cfg)
+    ours = make_optimizer(cfg)
     ref = optax.adam(0.001, b1=0.9, b2=0.999, eps=1e-7)
     u1, _ = ours.update(grads, ours.init(params), params)
     u2, _ = ref.update(grads, ref.init(params), params)
@@ -66,31 +75,31 @@ def test_report_preset__hyper_parameters_are_the_reports() -> None:
 
 def test_config__bad_values_name_the_field() -> None:
     with pytest.raises(ConfigError, match="preset"):
-        dqn.make_config("nope")
+        make_config("nope")
     with pytest.raises(ConfigError, match="lookahead"):
-        dqn.make_config("report", lookahead=0)
+        make_config("report", lookahead=0)
     with pytest.raises(ConfigError, match="agents"):
-        dqn.make_config("report", agents=0)
+        make_config("report", agents=0)
     with pytest.raises(ConfigError, match="queue"):
-        dqn.make_config("report", queue=-1)
+        make_config("report", queue=-1)
     with pytest.raises(ConfigError, match="--device"):
-        dqn.select_device("tpu")
+        select_device("tpu")
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dqn.DQNConfig, Path, dict]:
-    cfg = dqn.make_config("report", **TINY)
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[DQNConfig, Path, dict]:
+    cfg = make_config("report", **TINY)
     out = tmp_path_factory.mktemp("run")
-    summary = dqn.run_training(cfg, out, log=lambda _m: None)
+    summary = run_training(cfg, out, log=lambda _m: None)
     return cfg, out, summary
 
 
 def test_run__writes_logs_config_checkpoint_and_policy(
-    tiny_run: tuple[dqn.DQNConfig, Path, dict],
+    tiny_run: tuple[DQNConfig, Path, dict],
 ) -> None:
     cfg, out, summary = tiny_run
     assert json.loads((out / "config.json").read_text()) == cfg.to_json()
-    assert dqn.load_config(out) == cfg
+    assert load_config(out) == cfg
     assert (out / "checkpoint.npz").is_file()
     for s in cfg.seeds:
         d = out / f"seed_{s}"
@@ -115,7 +124,7 @@ def test_run__writes_logs_config_checkpoint_and_policy(
 
 
 def test_run__tensorboard_files_hold_the_tags(
-    tiny_run: tuple[dqn.DQNConfig, Path, dict],
+    tiny_run: tuple[DQNConfig, Path, dict],
 ) -> None:
     cfg, out, _ = tiny_run
     scalars = read_scalars(out / "seed_0")
@@ -143,21 +152,21 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_resume__interrupted_run_continues_identically(tmp_path: Path) -> None:
-    cfg = dqn.make_config("report", **{**TINY, "val_episodes": 0, "seeds": (3,)})
+    cfg = make_config("report", **{**TINY, "val_episodes": 0, "seeds": (3,)})
     straight = tmp_path / "straight"
-    dqn.run_training(cfg, straight, log=lambda _m: None)
+    run_training(cfg, straight, log=lambda _m: None)
 
     broken = tmp_path / "broken"
 
-    def interrupt(report: dqn.ChunkReport) -> None:
+    def interrupt(report: ChunkReport) -> None:
         raise KeyboardInterrupt
 
     messages: list[str] = []
     with pytest.raises(KeyboardInterrupt):
-        dqn.run_training(cfg, broken, on_chunk=interrupt, log=messages.append)
+        run_training(cfg, broken, on_chunk=interrupt, log=messages.append)
     assert "--resume" in messages[-1]
     assert len(_rows(broken / "seed_3" / "metrics.csv")) == cfg.chunk
-    dqn.run_training(dqn.load_config(broken), broken, resume=True, log=lambda _m: None)
+    run_training(load_config(broken), broken, resume=True, log=lambda _m: None)
 
     pairs = zip(
         _leaves(straight / "checkpoint.npz"), _leaves(broken / "checkpoint.npz"), strict=True
@@ -171,31 +180,31 @@ def test_resume__interrupted_run_continues_identically(tmp_path: Path) -> None:
 
 
 def test_checkpoint__round_trip_and_refusals(
-    tiny_run: tuple[dqn.DQNConfig, Path, dict], tmp_path: Path
+    tiny_run: tuple[DQNConfig, Path, dict], tmp_path: Path
 ) -> None:
     cfg, out, _ = tiny_run
-    trainer = dqn.make_trainer(cfg)
-    like = dqn.init_states(cfg, trainer)
-    ts = dqn.load_checkpoint(out / "checkpoint.npz", like)
+    trainer = make_trainer(cfg)
+    like = init_states(cfg, trainer)
+    ts = load_checkpoint(out / "checkpoint.npz", like)
     assert np.asarray(ts.episode).tolist() == [cfg.episodes] * len(cfg.seeds)
     again = tmp_path / "again.npz"
-    dqn.save_checkpoint(again, ts)
+    save_checkpoint(again, ts)
     for a, b in zip(_leaves(out / "checkpoint.npz"), _leaves(again), strict=True):
         np.testing.assert_array_equal(a, b)
     data = again.read_bytes()
     (tmp_path / "corrupt.npz").write_bytes(data[: len(data) // 2])
     with pytest.raises(ConfigError, match="corrupt"):
-        dqn.load_checkpoint(tmp_path / "corrupt.npz", like)
-    small = dqn.make_config("report", **{**TINY, "hidden": (8,)})
-    other = dqn.init_states(small, dqn.make_trainer(small))
+        load_checkpoint(tmp_path / "corrupt.npz", like)
+    small = make_config("report", **{**TINY, "hidden": (8,)})
+    other = init_states(small, make_trainer(small))
     with pytest.raises(ConfigError):
-        dqn.load_checkpoint(again, other)
+        load_checkpoint(again, other)
 
 
 def test_make_train__is_a_pure_function_vmapped_over_seeds() -> None:
-    cfg = dqn.make_config("report", **{**TINY, "episodes": 2})
-    train = jax.jit(jax.vmap(dqn.make_train(cfg)))
-    insts = dqn.seeds_instances(cfg, 0, 2)
+    cfg = make_config("report", **{**TINY, "episodes": 2})
+    train = jax.jit(jax.vmap(make_train(cfg)))
+    insts = seeds_instances(cfg, 0, 2)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in cfg.seeds])
     ts, out = train(keys, insts)
     assert np.asarray(ts.episode).tolist() == [2, 2]
@@ -206,7 +215,7 @@ def test_make_train__is_a_pure_function_vmapped_over_seeds() -> None:
 def test_short_run__learns_to_beat_random_bidding_on_the_same_episodes(tmp_path: Path) -> None:
     """40 batches of 8 episodes (fleetbid preset, small network): the mean reward of the last
     10 batches (ε = 0.02) beats random bidding on exactly those episodes."""
-    cfg = dqn.make_config(
+    cfg = make_config(
         "fleetbid",
         episodes=40,
         num_envs=8,
@@ -218,12 +227,12 @@ def test_short_run__learns_to_beat_random_bidding_on_the_same_episodes(tmp_path:
         val_episodes=0,
         checkpoint_every=10,
     )
-    dqn.run_training(cfg, tmp_path, log=lambda _m: None)
+    run_training(cfg, tmp_path, log=lambda _m: None)
     with (tmp_path / "seed_0" / "metrics.csv").open() as f:
         learned = [float(r["reward"]) for r in list(csv.DictReader(f))[-10:]]
-    insts = dqn.episode_instances(cfg, 0, 30, 10)  # (10, 8, …): the same episodes
+    insts = episode_instances(cfg, 0, 30, 10)  # (10, 8, …): the same episodes
     flat = jax.tree_util.tree_map(lambda x: jnp.asarray(x.reshape(-1, *x.shape[2:])), insts)
-    states = jax.vmap(env.reset, in_axes=(0, None))(flat, dqn.make_trainer(cfg).params)
+    states = jax.vmap(env.reset, in_axes=(0, None))(flat, make_trainer(cfg).params)
     keys = jax.random.split(jax.random.PRNGKey(0), 80)
     final = jax.jit(jax.vmap(lambda s, k: env.run_episode(env.random_policy, s, k)))(states, keys)
     random = np.asarray(final.reward.sum(axis=-1)).reshape(10, 8).mean(axis=1)

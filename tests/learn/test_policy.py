@@ -27,8 +27,11 @@ from fleetbid.core.policy import (
     policy_observation,
     split_numpy,
 )
-from fleetbid.learn import dqn, networks
+from fleetbid.learn import networks
+from fleetbid.learn.config import DQNConfig, make_config
 from fleetbid.learn.export import export_policy
+from fleetbid.learn.runner import greedy_policy
+from fleetbid.learn.shaping import learning_reward, observe
 from fleetbid.sim import env
 from fleetbid.sim.types import EnvConfig
 
@@ -76,13 +79,13 @@ def test_policy__numpy_bids_and_q_values_bit_identical_to_jax(
     params = networks.init_params(spec, jax.random.PRNGKey(3))
     export_policy(tmp_path, spec, jax.device_get(params))
     policy = load_policy(tmp_path)
-    greedy = jax.jit(dqn.greedy_policy(spec, params, spec.observation))
+    greedy = jax.jit(greedy_policy(spec, params, spec.observation))
     q_jax = jax.jit(lambda o: networks.q_exact(spec, params, o))
     key = jax.random.PRNGKey(0)
     for s in states if spec.architecture == "mlp" else states[::4]:  # NumPy's CNN is slow
         v = env.view(s)
         view = env.to_auction_view(v)
-        obs_jax, _ = dqn.observe(v, spec.observation)
+        obs_jax, _ = observe(v, spec.observation)
         obs_np = policy_observation(view, spec.observation)
         np.testing.assert_array_equal(np.asarray(obs_jax), obs_np)
         np.testing.assert_array_equal(np.asarray(q_jax(obs_jax)), policy.q_values(obs_np))
@@ -112,7 +115,7 @@ def test_context_features__jax_equals_numpy(states: list[env.EnvState]) -> None:
     n_ctx = len(OBSERVATIONS["features+context"]) - len(OBSERVATIONS["features"])
     for s in states[::5]:
         v = env.view(s)
-        obs_jax, _ = dqn.observe(v, "features+context")
+        obs_jax, _ = observe(v, "features+context")
         view = env.to_auction_view(v)
         obs_np = policy_observation(view, "features+context")
         assert obs_np.shape[-1] - n_ctx == obs_jax.shape[-1] - n_ctx
@@ -277,21 +280,21 @@ def test_match_features__jax_equals_numpy_in_rollout_states(states: list[env.Env
     some = 0
     for s in states:
         v = env.view(s)
-        obs_jax, _ = dqn.observe(v, "features+context+match")
+        obs_jax, _ = observe(v, "features+context+match")
         obs_np = policy_observation(env.to_auction_view(v), "features+context+match")
         np.testing.assert_array_equal(np.asarray(obs_jax), obs_np)
         some += int(obs_np[..., -2].sum() > 0)
     assert some > 0  # the busy-aware matching gives some agent a task in some round
 
 
-def _penalty(cfg: dqn.DQNConfig, batch: env.EnvState, bids: np.ndarray, ok: np.ndarray) -> Any:
+def _penalty(cfg: DQNConfig, batch: env.EnvState, bids: np.ndarray, ok: np.ndarray) -> Any:
     """The learning-only cost ``learning_reward`` charges each agent for ``bids`` in ``batch``
     (a one-episode batch; the environment reward is 0 here): the same whether the matching is
     solved again or read from the round's observation, as the trainer passes it."""
     zero = jnp.zeros((1, ok.shape[0]))
     args = (cfg, batch, batch, zero, jnp.asarray(bids)[None], jnp.asarray(ok)[None])
-    obs = jax.vmap(lambda st: dqn.observe(env.view(st), cfg.observation)[0])(batch)
-    solved, read = (np.asarray(dqn.learning_reward(*args, o))[0] for o in (None, obs))
+    obs = jax.vmap(lambda st: observe(env.view(st), cfg.observation)[0])(batch)
+    solved, read = (np.asarray(learning_reward(*args, o))[0] for o in (None, obs))
     np.testing.assert_array_equal(solved, read)
     return -solved / cfg.reward_scale
 
@@ -301,7 +304,7 @@ def test_match_penalty__charges_decisions_that_leave_the_busy_aware_matching(
 ) -> None:
     from fleetbid.core.matching import busy_matching_bids
 
-    cfg = dqn.make_config("fleetbid", agents=CFG.num_agents, tasks=CFG.num_tasks, lookahead=3)
+    cfg = make_config("fleetbid", agents=CFG.num_agents, tasks=CFG.num_tasks, lookahead=3)
     assert cfg.match_penalty > 0
     charged = 0
     for s in states[::3]:

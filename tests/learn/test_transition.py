@@ -25,7 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from fleetbid.core.observation import observe as observe_np
-from fleetbid.learn import dqn
+from fleetbid.learn import shaping
+from fleetbid.learn.replay import Pending, Transition, record_step, surviving_decision
 from fleetbid.sim import env
 from fleetbid.sim.reference import ReferenceSim
 
@@ -44,16 +45,16 @@ def _instance(scenario):  # type: ignore[no-untyped-def]
     )
 
 
-def _run(inst) -> tuple[dqn.Transition, int, list[np.ndarray]]:  # type: ignore[no-untyped-def]
+def _run(inst) -> tuple[Transition, int, list[np.ndarray]]:  # type: ignore[no-untyped-def]
     shape = env.EnvShape(num_agents=2, num_tasks=3, lookahead=2, queue=0)
     params = env.make_params(shape, 2, 0, 100)
     state = env.reset(env.pad_instance(inst, shape), params)
     bids = jnp.asarray([[[5, 3], [2, 7]]], dtype=jnp.int32)  # (E=1, A, K)
     rows = []
-    observe = jax.jit(lambda s: dqn.observe(env.view(s), "features"))
-    record = jax.jit(dqn.record_step, static_argnames="gamma")
+    observe = jax.jit(lambda s: shaping.observe(env.view(s), "features"))
+    record = jax.jit(record_step, static_argnames="gamma")
     obs, ok = observe(state)
-    pending = dqn.Pending(
+    pending = Pending(
         obs=jnp.zeros((1, 2, obs.shape[-1])),
         action=jnp.zeros((1, 2), jnp.int32),
         ret=jnp.zeros((1, 2)),
@@ -82,7 +83,7 @@ def _run(inst) -> tuple[dqn.Transition, int, list[np.ndarray]]:  # type: ignore[
         state, obs, ok = state2, obs2, ok2
         steps += 1
     packed = np.concatenate(rows)
-    return dqn.Transition.unpack(jnp.asarray(packed), 2, obs.shape[-1]), steps, rows
+    return Transition.unpack(jnp.asarray(packed), 2, obs.shape[-1]), steps, rows
 
 
 def test_record_step__hand_made_episode_gives_exact_transitions(scenario):  # type: ignore[no-untyped-def]
@@ -124,6 +125,6 @@ def test_surviving_decision__highest_biddable_bid_earliest_on_ties() -> None:
             [False, False, False, False],  # no slot to bid on: no decision
         ]
     )
-    slot, decide = dqn.surviving_decision(bids, ok)
+    slot, decide = surviving_decision(bids, ok)
     assert slot[:3].tolist() == [1, 1, 1]
     assert decide.tolist() == [True, True, True, False]

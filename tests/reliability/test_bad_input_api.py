@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from conftest import Live, dispatch_one, reset
+from support.reliability import Live, dispatch_one, reset
 
 JSON = {"content-type": "application/json"}
 

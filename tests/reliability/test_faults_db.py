@@ -14,10 +14,12 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from faults import PrivatePostgres, assert_invariants
 
-from conftest import Live, wait_until
-from fleetbid.service.loadtest import Fleet, LoadConfig
+from fleetbid.programs.loadtest import Fleet, LoadConfig
+from support.common import wait_until
+from support.databases import PrivatePostgres
+from support.faults import assert_invariants
+from support.reliability import Live
 
 pytestmark = pytest.mark.slow
 

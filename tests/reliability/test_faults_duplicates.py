@@ -15,10 +15,11 @@ import json
 from typing import Any
 
 import zmq
-from faults import assert_invariants
 
-from conftest import Live, wait_until
 from fleetbid.contracts import protocol
+from support.common import wait_until
+from support.faults import assert_invariants
+from support.reliability import Live
 
 
 class RawRobot:

@@ -24,11 +24,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from faults import assert_invariants, fleetbid_cmd, unavailable
 
-from conftest import Live, free_port, wait_until
 from fleetbid.contracts.vda5050.mapping import task_of_order
 from fleetbid.service.vda5050.master import make_client
+from support.common import fleetbid_cmd, free_port, unavailable, wait_until
+from support.faults import assert_invariants
+from support.reliability import Live
 
 pytestmark = pytest.mark.slow
 

@@ -18,9 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from faults import RobotProcs, assert_invariants
 
-from conftest import Live, wait_until
+from support.common import wait_until
+from support.faults import assert_invariants
+from support.reliability import Live
+from support.robots import RobotProcs
 
 pytestmark = pytest.mark.slow
 

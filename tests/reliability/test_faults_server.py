@@ -20,13 +20,14 @@ from pathlib import Path
 
 import httpx
 import pytest
-from faults import ServeProcess, assert_invariants, shared_postgres_db
 from sqlalchemy import create_engine, select
 
-from conftest import wait_until
+from fleetbid.programs.loadtest import Fleet, LoadConfig, Poster
 from fleetbid.service.db.models import Event
 from fleetbid.service.db.session import normalize_url
-from fleetbid.service.loadtest import Fleet, LoadConfig, Poster
+from support.common import wait_until
+from support.faults import assert_invariants, shared_postgres_db
+from support.servers import ServeProcess
 
 pytestmark = pytest.mark.slow
 

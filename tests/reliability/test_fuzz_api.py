@@ -16,10 +16,10 @@ from hypothesis import HealthCheck, settings
 from schemathesis import Case
 from schemathesis.checks import not_a_server_error
 
-from conftest import Live, dispatch_one, reset
 from fleetbid.service.app import create_app
-from fleetbid.service.fleet import Fleet
+from fleetbid.service.assembly import FleetService
 from fleetbid.service.settings import Settings
+from support.reliability import Live, dispatch_one, reset
 
 MAX_EXAMPLES = 25
 # an exception that ends a server thread (the auctioneer, the brokers) fails the test
@@ -28,7 +28,7 @@ pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExce
 
 def openapi() -> dict[str, Any]:
     """The served OpenAPI document, built from the app itself (no server needed to collect)."""
-    fleet = Fleet(Settings(db="sqlite://"))
+    fleet = FleetService(Settings(db="sqlite://"))
     document: dict[str, Any] = create_app(fleet, start=False).openapi()
     fleet.engine.dispose()
     return document

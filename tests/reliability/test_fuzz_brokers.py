@@ -21,8 +21,10 @@ import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import MQTT, Live, dispatch_one, mqtt_available, reset, wait_until
 from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
+from support.common import wait_until
+from support.mqtt import MQTT
+from support.reliability import Live, dispatch_one, mqtt_available, reset
 
 json_values = st.recursive(
     st.none()

@@ -11,9 +11,10 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from faults import ServeProcess, fleetbid_cmd
 
-from fleetbid.service.loadtest import LoadConfig, run
+from fleetbid.programs.loadtest import LoadConfig, run
+from support.common import fleetbid_cmd
+from support.servers import ServeProcess
 
 pytestmark = pytest.mark.slow
 

@@ -13,15 +13,15 @@ from typing import Any
 
 import httpx
 from fastapi.routing import APIRoute, RouteContext, iter_route_contexts
-from security_support import PEPPER, Secure, secure
 from sqlalchemy import select
 from starlette.routing import Mount, Route
 
 from fleetbid.service import auth
 from fleetbid.service.app import create_app
+from fleetbid.service.assembly import FleetService
 from fleetbid.service.db.models import ApiToken
-from fleetbid.service.fleet import Fleet
 from fleetbid.service.settings import Settings
+from support.security import PEPPER, Secure, secure
 
 __all__ = ["secure"]
 
@@ -30,6 +30,7 @@ V, OP, A, R, P = auth.VIEWER, auth.OPERATOR, auth.ADMIN, auth.ROBOT_SELF, auth.P
 EXPECTED: dict[tuple[str, str], str] = {
     ("GET", "/"): P,
     ("GET", "/training"): P,
+    ("GET", "/api"): P,  # the API's index: no fleet data
     ("POST", "/api/tasks"): OP,
     ("GET", "/api/tasks"): V,
     ("GET", "/api/tasks/{task_id}"): V,
@@ -81,7 +82,7 @@ def rules_of(route: RouteContext) -> list[str]:
 def test_auth__every_route_has_its_rule(tmp_path: Path) -> None:
     # MQTT set (never connected: the app is not started) so that the VDA 5050 route is there too
     settings = Settings(db=f"sqlite:///{tmp_path / 'f.db'}", mqtt="mqtt://127.0.0.1:1")
-    app = create_app(Fleet(settings), start=False)
+    app = create_app(FleetService(settings), start=False)
     seen: dict[tuple[str, str], str] = {}
     for route in iter_route_contexts(app.routes):  # routers included with their prefix
         if isinstance(route.original_route, APIRoute):

@@ -13,13 +13,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from security_support import MQTT_USERS, Broker, mosquitto, private_mosquitto, self_signed
 
-from conftest import Live, wait_until
 from fleetbid.contracts.errors import ConfigError
 from fleetbid.contracts.vda5050 import models as m
 from fleetbid.robot.vda5050_sim import SimConfig, make_vehicles, run_sim
 from fleetbid.service.vda5050.master import make_client
+from support.common import wait_until
+from support.mqtt import MQTT_USERS, Broker, mosquitto, private_mosquitto
+from support.reliability import Live
+from support.security import self_signed
 
 __all__ = ["private_mosquitto"]
 

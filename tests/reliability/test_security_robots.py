@@ -15,10 +15,12 @@ from pathlib import Path
 
 import pytest
 import zmq
-from security_support import Secure, fleetbid_cmd, secure
 
-from conftest import CELL_S, wait_until
-from fleetbid.service import auth, protocol
+from fleetbid.contracts import protocol
+from fleetbid.service import auth
+from support.common import fleetbid_cmd, wait_until
+from support.security import Secure, secure
+from support.servers import CELL_S
 
 __all__ = ["secure"]
 

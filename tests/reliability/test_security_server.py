@@ -19,22 +19,15 @@ from pathlib import Path
 
 import httpx
 import pytest
-from security_support import (
-    MQTT_USERS,
-    PEPPER,
-    Broker,
-    fleetbid_cmd,
-    private_mosquitto,
-    self_signed,
-    start_secure,
-    wait_port,
-)
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
-from conftest import REQUIRE, Live, free_port
 from fleetbid.cli import main
 from fleetbid.service import auth
+from support.common import REQUIRE, fleetbid_cmd, free_port, wait_port
+from support.mqtt import MQTT_USERS, Broker, private_mosquitto
+from support.reliability import Live
+from support.security import PEPPER, self_signed, start_secure
 
 __all__ = ["private_mosquitto"]
 

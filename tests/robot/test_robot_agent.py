@@ -3,7 +3,6 @@ the Bid Generator's policy loader."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -11,12 +10,12 @@ import pytest
 
 from fleetbid.contracts import protocol
 from fleetbid.contracts.errors import ConfigError
-from fleetbid.core import FEATURES
 from fleetbid.core.bidders import load_bidder
 from fleetbid.core.dispatchers import auction_bids
 from fleetbid.robot.backend import SimBackend
 from fleetbid.robot.driver import Driver
 from fleetbid.robot.receiver import Receiver
+from support.robots import write_policy
 
 
 class Clock:
@@ -116,29 +115,6 @@ def test_receiver__sends_one_bid_its_best_and_counts_being_outbid() -> None:
     rx.on_result(protocol.Result(round=7, awards={"t2": "other"}))
     assert (rx.won, rx.outbid) == (0, 1)
     assert rx.on_announce(announce(), position=(4, 0), held=1) is None  # holds N + 1
-
-
-def write_policy(folder: Path, **meta: object) -> None:
-    """A small MLP in the export format of ``fleetbid.core.policy`` (random weights)."""
-    policy = pytest.importorskip("fleetbid.core.policy")
-    base: dict[str, object] = {
-        "format": "fleetbid-policy",
-        "version": 1,
-        "architecture": "mlp",
-        "observation": "features",
-        "features": list(FEATURES),
-        "decoding": "slot",
-        "lookahead": 3,
-        "grid": [10, 10],
-        "hidden": [8],
-    }
-    base.update(meta)
-    folder.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(0)
-    shapes = policy.weight_shapes({**base, "features": list(FEATURES), "hidden": [8]})
-    arrays = {k: rng.normal(size=v).astype(np.float32) for k, v in shapes.items()}
-    np.savez(folder / "policy.npz", **arrays)  # type: ignore[arg-type]
-    (folder / "policy.json").write_text(json.dumps(base))
 
 
 def test_bid_generator__policy_runs_with_numpy_and_bids_its_greedy_action(tmp_path: Path) -> None:

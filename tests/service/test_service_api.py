@@ -11,8 +11,9 @@ import httpx
 import pytest
 import zmq
 
-from conftest import Live, wait_until
 from fleetbid.contracts import protocol
+from support.common import wait_until
+from support.servers import Live
 
 
 @pytest.fixture
@@ -182,6 +183,20 @@ def test_api__robot_removed_at_run_time_requeues_what_it_has_not_picked_up(live:
         ).status_code
         == 409
     )
+
+
+def test_api__index_answers_with_version_docs_and_the_resources(live: Live) -> None:
+    from fleetbid.contracts.version import __version__
+
+    r = live.client.get("/api")
+    assert r.status_code == 200, r.text
+    index = r.json()
+    assert index["version"] == __version__
+    assert index["docs"] == "/docs" and index["openapi"] == "/openapi.json"
+    for name in ("tasks", "robots", "auctioneer", "rounds", "metrics", "map", "health"):
+        assert index["resources"][name] == f"/api/{name}"
+        assert live.client.get(index["resources"][name]).status_code == 200, name
+    assert live.client.get(index["openapi"]).status_code == 200
 
 
 def test_api__health_names_database_and_brokers(live: Live) -> None:

@@ -11,11 +11,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from conftest import Live, wait_until
 from fleetbid.contracts import protocol
 from fleetbid.core import lookahead_auction
 from fleetbid.core.types import AuctionView, IntArray
 from fleetbid.robot.controller import Controller, RobotConfig
+from support.common import wait_until
+from support.servers import Live
 
 TABLE1 = [[0, 0, 0, 0, 0], [1, 6, 1, 3, 2], [7, 0, 0, 1, 3], [4, 8, 0, 2, 0]]
 #: generous, so that a loaded machine does not miss bids; rounds close when all have bid
@@ -148,11 +149,7 @@ def test_bidding__server_side_bids_from_an_exported_policy(
     sqlite_url: str, live_factory: Any, tmp_path: Any
 ) -> None:
     pytest.importorskip("fleetbid.core.policy")
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "robot"))
-    from test_robot_agent import write_policy
+    from support.robots import write_policy
 
     write_policy(tmp_path / "policy")
     live = live_factory(

@@ -11,8 +11,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import fleetbid_cmd, free_port, wait_until
 from fleetbid.cli import main
+from support.common import fleetbid_cmd, free_port, wait_until
 
 
 @pytest.mark.parametrize(

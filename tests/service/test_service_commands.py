@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from conftest import wait_until
+from support.common import wait_until
 
 
 def robot_state(live: Any, rid: str) -> dict[str, Any]:

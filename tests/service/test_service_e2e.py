@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from sqlalchemy import create_engine, func, select
 
-from conftest import CELL_S, wait_until
 from fleetbid.service.db.models import AMR, ServiceState, Task
+from support.common import wait_until
+from support.servers import CELL_S
 
 pytestmark = pytest.mark.slow
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from conftest import wait_until
+from support.common import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -113,7 +113,7 @@ def test_restart__a_restarted_server_continues_where_it_stopped(
 def test_reconnect__a_running_robot_reregisters_with_a_restarted_server(
     sqlite_url: str, live_factory: Any, spawn_robot: Any
 ) -> None:
-    from conftest import free_port
+    from support.common import free_port
 
     ports = {k: free_port() for k in ("command_port", "task_port", "bidding_port")}
     first = live_factory(sqlite_url, **ports)

@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from conftest import fleetbid_cmd, free_port
+from support.common import fleetbid_cmd, free_port
 
 
 @pytest.mark.parametrize(

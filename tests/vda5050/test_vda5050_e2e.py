@@ -9,7 +9,10 @@ import subprocess
 from collections.abc import Callable
 from typing import Any
 
-from conftest import CELL_S, Live, Spy, inject, publish, validator, wait_until
+from support.common import wait_until
+from support.mqtt import publish
+from support.servers import CELL_S
+from support.vda5050 import Live, Spy, inject, validator
 
 Spawn = Callable[..., subprocess.Popen[bytes]]
 
@@ -55,7 +58,7 @@ def test_vehicles__come_online_receive_orders_complete_through_pick_and_drop(
 def test_mixed_fleet__robot_agents_and_vda5050_vehicles_share_one_auction(
     live_factory: Callable[..., Live], spawn_vehicle: Spawn, spy: Spy, tmp_path: Any
 ) -> None:
-    from conftest import fleetbid_cmd
+    from support.common import fleetbid_cmd
 
     live = live_factory()
     spawn_vehicle("mix", (0, 0))

@@ -8,12 +8,12 @@ import re
 
 import pytest
 
-from conftest import validator
 from fleetbid.contracts.vda5050 import models as m
 from fleetbid.contracts.vda5050.mapping import NodeMap, build_order, grid_path, task_of_order
 from fleetbid.contracts.vda5050.topics import HeaderIds, Topics
 from fleetbid.contracts.world import load_map
 from fleetbid.robot.vda5050_sim import SimConfig, make_vehicles
+from support.vda5050 import validator
 
 ISO = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z$")
 

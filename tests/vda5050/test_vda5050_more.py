@@ -9,7 +9,9 @@ from pathlib import Path
 
 import httpx
 
-from conftest import Live, Spy, fleetbid_cmd, free_port, publish, wait_until
+from support.common import fleetbid_cmd, free_port, wait_until
+from support.mqtt import publish
+from support.vda5050 import Live, Spy
 
 
 def test_demo__vda5050_vehicles_beside_robot_agents(

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REQUIRE, Live, broker_up, free_port, wait_until
+from support.common import REQUIRE, free_port, wait_until
+from support.mqtt import broker_up
+from support.vda5050 import Live
 
 
 class Mosquitto:

@@ -36,6 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.runs import POLICY_JSON, POLICY_NPZ
 from fleetbid.core.auction import NUM_LEVELS
 from fleetbid.core.matching import MATCH_FEATURES, match_features_numpy
 from fleetbid.core.observation import FEATURES, observe
@@ -516,7 +517,7 @@ def load_policy(
     """
     p = Path(path)
     folder = p.parent if p.suffix in (".json", ".npz") else p
-    meta_path, weights_path = folder / "policy.json", folder / "policy.npz"
+    meta_path, weights_path = folder / POLICY_JSON, folder / POLICY_NPZ
     for f in (meta_path, weights_path):
         if not f.is_file():
             raise PolicyError("--policy", f"{f} is missing (fleetbid train writes both files)")

@@ -1,6 +1,6 @@
 """The Ray backend of ``fleetbid sweep``: each run one Ray task on an existing cluster.
 
-Every run is :func:`fleetbid.experiments.sweep.train_run` as a task with ``num_cpus=1`` and
+Every run is :func:`fleetbid.experiments.train_task.train_run` as a task with ``num_cpus=1`` and
 ``max_retries`` (Ray starts a task again when its worker process dies; an exception of the
 training itself comes back as a failed status and is not retried, as it would fail again).
 Results stream back as they finish (``ray.wait``); the sweep writes ``sweep.json`` after each.
@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from fleetbid.contracts.errors import ConfigError
-from fleetbid.experiments import sweep
+from fleetbid.experiments.train_task import train_run
 from fleetbid.experiments.worker import worker_env
 
 CONNECT_TIMEOUT_S = 10.0
@@ -84,7 +84,7 @@ def run_ray(address: str, max_retries: int = 2, timeout: float = CONNECT_TIMEOUT
                 num_cpus=1,
                 max_retries=max_retries,
                 runtime_env={"env_vars": worker_env()},  # XLA on one thread, as locally
-            )(sweep.train_run)
+            )(train_run)
             refs = {remote.remote(t): t for t in tasks}
             while refs:
                 ready, _ = ray.wait(list(refs), num_returns=1)

@@ -13,15 +13,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.runs import CHECKPOINT as CHECKPOINT  # re-exported: the run folder's
+from fleetbid.contracts.runs import CONFIG as CONFIG
+from fleetbid.contracts.runs import SUMMARY as SUMMARY
 from fleetbid.core import policy as core_policy
 from fleetbid.sim.types import EnvConfig
 
 if TYPE_CHECKING:
     from fleetbid.learn import networks as nets
-
-CHECKPOINT = "checkpoint.npz"
-CONFIG = "config.json"
-SUMMARY = "summary.json"
 
 
 def _opt(default: Any, help: str) -> Any:
@@ -32,7 +31,7 @@ def _opt(default: Any, help: str) -> Any:
 class DQNConfig:
     """Everything that fixes a training run. Defaults are ``--preset report`` on 4A20T_K5_N0."""
 
-    preset: str = _opt("report", "Preset the values start from: report (SPEC §6) or fleetbid.")
+    preset: str = _opt("report", "report (SPEC §6, faithful) or fleetbid (improved).")
     # the environment (SPEC §2)
     agents: int = _opt(4, "Number of robots A.")
     tasks: int = _opt(20, "Tasks per episode M.")
@@ -42,14 +41,16 @@ class DQNConfig:
     height: int = _opt(10, "Grid height H.")
     load: float = _opt(0.8, "Offered load (arrivals λ = load·A/s̄).")
     # the run
-    episodes: int = _opt(1000, "Training episodes (report: 1000 for 20-task runs, 50 for 1000).")
+    episodes: int = _opt(
+        1000, "Episodes (default: the preset's; report: 1000 for 20 tasks, 50 for 1000)."
+    )
     seeds: tuple[int, ...] = _opt((0,), "Independent seeds, trained side by side (vmap).")
     same_task_set: bool = _opt(
         True, "Same task set every episode, fresh initial positions (report §3.2.1)."
     )
     num_envs: int = _opt(1, "Episodes run side by side per seed; one update step serves all.")
     # the network
-    network: str = _opt("mlp", "mlp (on the §6 features) or cnn (report's CNN on the grid).")
+    network: str = _opt("mlp", "mlp (default) or cnn (the report's CNN).")
     hidden: tuple[int, ...] = _opt((64, 64), "MLP hidden widths.")
     channels: tuple[int, int] = _opt((16, 32), "CNN channels of the two Conv2D layers.")
     dropout: float = _opt(0.2, "CNN dropout rate after each pooling (training only).")
@@ -312,6 +313,14 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     if any(s < 0 for s in seeds):
         raise ConfigError("--seeds", f"seeds must be >= 0, got {text!r}")
     return seeds
+
+
+def mergeable_key(config: DQNConfig) -> str:
+    """Runs with equal keys differ at most in N: :func:`fleetbid.learn.runner.run_group`
+    trains them together."""
+    data = config.to_json()
+    data.pop("queue")
+    return json.dumps(data, sort_keys=True)
 
 
 def load_config(folder: Path, episodes: int | None = None) -> DQNConfig:

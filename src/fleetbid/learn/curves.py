@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
+
+from fleetbid.contracts import runs
 
 PANELS = (
     ("reward", "episode reward"),
@@ -27,21 +28,19 @@ def ema(values: Sequence[float], alpha: float) -> list[float]:
     return out
 
 
+def _floats(cells: Sequence[str | None]) -> list[float]:
+    """``""`` and ``nan`` are NaN; any other cell must be a number."""
+    return [float(x) if x not in ("", "nan") and x is not None else math.nan for x in cells]
+
+
 def read_metrics(run_dir: Path) -> dict[str, dict[str, list[float]]]:
     """``{seed_dir_name: {column: values}}`` from every ``seed_*/metrics.csv`` of a run."""
-    runs = {}
-    for path in sorted(run_dir.glob("seed_*/metrics.csv")):
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-        runs[path.parent.name] = (
-            {
-                k: [float(r[k]) if r[k] not in ("", "nan") else math.nan for r in rows]
-                for k in rows[0]
-            }
-            if rows
-            else {}
-        )
-    return runs
+    out: dict[str, dict[str, list[float]]] = {}
+    for path in runs.seed_metrics_files(run_dir):
+        cols = runs.read_columns(path)
+        has_rows = any(len(v) for v in cols.values())
+        out[path.parent.name] = {k: _floats(v) for k, v in cols.items()} if has_rows else {}
+    return out
 
 
 def learning_curve(run_dir: Path, path: Path, alpha: float = 0.05, title: str = "") -> Path:
@@ -51,22 +50,22 @@ def learning_curve(run_dir: Path, path: Path, alpha: float = 0.05, title: str = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = read_metrics(run_dir)
+    seeds = read_metrics(run_dir)
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for ax, (key, label) in zip(axes.flat, PANELS, strict=True):
-        for name, cols in runs.items():
+        for name, cols in seeds.items():
             if cols:
                 ax.plot(cols["episode"], ema(cols[key], alpha), label=name, linewidth=1.4)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    first = next((c for c in runs.values() if c), None)
+    first = next((c for c in seeds.values() if c), None)
     if first is not None:
         twin = axes.flat[0].twinx()
         twin.plot(first["episode"], first["epsilon"], color="grey", linestyle=":", label="ε")
         twin.set_ylabel("ε", color="grey")
         twin.set_ylim(0, 1.05)
     envs = 1
-    config = run_dir / "config.json"
+    config = run_dir / runs.CONFIG
     if config.is_file():
         envs = int(json.loads(config.read_text()).get("num_envs", 1))
     for ax in axes[-1]:

@@ -16,11 +16,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fleetbid.contracts.runs import POLICY_JSON, POLICY_NPZ
 from fleetbid.core.policy import weight_shapes
 from fleetbid.learn.networks import NetSpec
 
 if TYPE_CHECKING:
-    from fleetbid.learn.dqn import DQNConfig
+    from fleetbid.learn.config import DQNConfig
 
 
 def export_policy(
@@ -46,9 +47,9 @@ def export_policy(
             "queue": config.queue,
             "agents": config.agents,
         }
-    tmp = folder / "policy.npz.tmp"
+    tmp = folder / (POLICY_NPZ + ".tmp")
     with tmp.open("wb") as f:
         np.savez(f, **arrays)
-    os.replace(tmp, folder / "policy.npz")
-    (folder / "policy.json").write_text(json.dumps(meta, indent=1) + "\n")
+    os.replace(tmp, folder / POLICY_NPZ)
+    (folder / POLICY_JSON).write_text(json.dumps(meta, indent=1) + "\n")
     return folder

@@ -1,7 +1,7 @@
 """The FastAPI application: routes under ``/api``, OpenAPI at ``/docs``.
 
-``create_app(fleet)`` wires a :class:`Fleet`; its lifespan starts the brokers and the
-auctioneer and stops them on shutdown.
+``create_app(fleet)`` serves a :class:`~fleetbid.service.assembly.FleetService`; its lifespan
+starts the brokers and the auctioneer and stops them on shutdown.
 """
 
 from __future__ import annotations
@@ -13,16 +13,16 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from fleetbid import __version__
+from fleetbid.contracts.version import __version__
 from fleetbid.service import db_health
 from fleetbid.service.api.routes import robots, system, tasks, tokens
+from fleetbid.service.assembly import FleetService
 from fleetbid.service.auth import TokenBucket
 from fleetbid.service.dashboard import live, pages
 from fleetbid.service.errors import Invalid, ServiceError
-from fleetbid.service.fleet import Fleet
 
 
-def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
+def create_app(fleet: FleetService, start: bool = True) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if start:
@@ -45,6 +45,7 @@ def create_app(fleet: Fleet, start: bool = True) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.fleet = fleet
+    app.state.auth = fleet.auth  # the routes' rules (service/auth.py: Require)
     app.state.live = live.LiveFeed(fleet)
     st = fleet.settings  # the rate limit on task creation (service/auth.py)
     app.state.task_bucket = TokenBucket(st.task_rate, st.task_burst) if st.task_rate else None

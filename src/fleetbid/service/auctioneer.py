@@ -24,11 +24,13 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
+from pydantic import BaseModel
 from sqlalchemy import Table, func, insert, select, update
 from sqlalchemy.orm import Session
 
@@ -211,8 +213,11 @@ def sub_view(view: AuctionView, rows: np.ndarray) -> AuctionView:
 
 
 class Auctioneer:
-    def __init__(self, fleet: Fleet) -> None:
+    """The dispatch rounds; ``publish`` puts a message on the Task broker for every robot."""
+
+    def __init__(self, fleet: Fleet, publish: Callable[[BaseModel], None]) -> None:
         self.fleet = fleet
+        self.publish = publish
         self.rng = np.random.default_rng(fleet.settings.seed)
         self.late_bids = 0
         self._bid_lock = threading.Lock()
@@ -320,7 +325,7 @@ class Auctioneer:
                     expected = frozenset(r for r, b in pairs if b == "robot")
                     with self._bid_lock:
                         self._open = OpenRound(round_id, state.task_ids, expected=expected)
-                    fleet.brokers.publish(
+                    self.publish(
                         protocol.Announce(
                             round=round_id,
                             t=state.view.t,
@@ -439,7 +444,7 @@ class Auctioneer:
                 update(AuctionRound).where(AuctionRound.id == round_id).values(duration_ms=duration)
             )
         award_map = {state.task_ids[k]: state.robot_ids[j] for k, j in awards}
-        fleet.brokers.publish(protocol.Result(round=round_id, awards=award_map))
+        self.publish(protocol.Result(round=round_id, awards=award_map))
         return RoundPublic(
             id=round_id,
             at=iso(now),  # type: ignore[arg-type]

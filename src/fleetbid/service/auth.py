@@ -208,7 +208,7 @@ class Require:
     ) -> Principal:
         # ``_bearer`` only declares the scheme in the OpenAPI schema (/docs: "Authorize");
         # the token is read below, from the header or, for reads, the cookie.
-        auth: Authenticator = request.app.state.fleet.auth
+        auth: Authenticator = request.app.state.auth
         if not auth.enabled or self.role == PUBLIC:
             request.state.principal = ANONYMOUS
             return ANONYMOUS

@@ -21,18 +21,21 @@ import queue
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import zmq
 from pydantic import BaseModel
 
 from fleetbid.contracts import protocol
+from fleetbid.service import robots, tasks
 from fleetbid.service.db_health import is_unavailable, outage_log
 from fleetbid.service.errors import Invalid, ServiceError
 from fleetbid.service.robots import HeartbeatBuffer, Report, flush_heartbeats
 from fleetbid.service.tasks import log_event
 
 if TYPE_CHECKING:
+    from fleetbid.service.auth import Authenticator
     from fleetbid.service.fleet import Fleet
 
 log = logging.getLogger("fleetbid.service.brokers")
@@ -41,8 +44,18 @@ POLL_MS = 5
 
 
 class Brokers:
-    def __init__(self, fleet: Fleet) -> None:
+    """The three brokers; ``auth`` checks robots' tokens, ``on_bid`` takes every valid bid
+    (the auctioneer's :meth:`~fleetbid.service.auctioneer.Auctioneer.receive_bid`)."""
+
+    def __init__(
+        self,
+        fleet: Fleet,
+        auth: Authenticator,
+        on_bid: Callable[[protocol.BidMsg], object],
+    ) -> None:
         self.fleet = fleet
+        self.auth = auth
+        self.on_bid = on_bid
         self.heartbeats = HeartbeatBuffer()
         self.received = 0
         self.rejected = 0
@@ -141,7 +154,7 @@ class Brokers:
                         self._on_bid(frame)
                 if time.monotonic() >= next_flush:
                     next_flush = time.monotonic() + flush_every
-                    flush_heartbeats(self.fleet, self.heartbeats)
+                    flush_heartbeats(self.fleet, self.heartbeats, self.send)
                 self._drain(cmd, pub)
             except Exception as exc:  # keep serving whatever one message did
                 if is_unavailable(exc):  # a database outage: the robots resend (issue 8)
@@ -193,7 +206,7 @@ class Brokers:
             return
         if not self._authentic(msg):
             return
-        self.fleet.auctioneer.receive_bid(msg)
+        self.on_bid(msg)
 
     def _on_command(self, frames: list[bytes]) -> None:
         self.received += 1
@@ -210,7 +223,7 @@ class Brokers:
         if not self._authentic(msg):
             return
         if isinstance(msg, protocol.BidMsg):
-            self.fleet.auctioneer.receive_bid(msg)
+            self.on_bid(msg)
             return
         if msg.robot != sender:
             self._reject("invalid", f"robot {msg.robot!r} sent with identity {sender!r}", sender)
@@ -230,7 +243,7 @@ class Brokers:
     ) -> bool:
         """With ``--auth tokens``: is ``msg.token`` the token of the robot it claims to be?
         If not, the message is dropped and counted as ``auth`` (the token is never logged)."""
-        if self.fleet.auth.robot_ok(msg.robot, msg.token):
+        if self.auth.robot_ok(msg.robot, msg.token):
             return True
         why = "no robot token" if not msg.token else "a token that is not this robot's"
         self._reject("auth", f"{msg.type} for {msg.robot!r} with {why}", msg.robot)
@@ -244,8 +257,6 @@ class Brokers:
         ident: bytes,
         msg: protocol.Register | protocol.Heartbeat | protocol.TaskUpdate | protocol.Deregister,
     ) -> None:
-        from fleetbid.service import robots, tasks
-
         fleet = self.fleet
         if isinstance(msg, protocol.Register):
             _, held, paused = robots.register(

@@ -1,19 +1,23 @@
-"""The running service: settings, map, database, clock, the write lock, brokers and auctioneer.
+"""The shared context of the running service: settings, map, database, clock, write lock, bidder.
 
 One ``Fleet`` lives in each server process. Every state change goes through the handlers
 (:mod:`.tasks`, :mod:`.robots`, :mod:`.auctioneer`) inside ``fleet.lock``, so a task is never
 changed by two threads at once; the database is the only state that survives a restart.
+
+This module imports no handler: the handlers import it. What the context cannot do itself —
+tell a robot something — goes through the :class:`CommandPort` that the composition
+(:mod:`.assembly`) installs, so the Task and AMR handlers never import the brokers or the VDA
+5050 master.
 """
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from pydantic import BaseModel
 from sqlalchemy import select
@@ -28,11 +32,6 @@ from fleetbid.service.db.models import ServiceState
 from fleetbid.service.db.session import make_engine, make_sessionmaker, upgrade
 from fleetbid.service.settings import Settings
 
-if TYPE_CHECKING:
-    from fleetbid.service.vda5050.master import MasterController
-
-log = logging.getLogger("fleetbid.service")
-
 
 @dataclass
 class RunConfig:
@@ -45,16 +44,34 @@ class RunConfig:
     paused: bool = False
 
 
+class CommandPort(Protocol):
+    """Where :meth:`Fleet.send` delivers a command for one robot (non-blocking, any thread)."""
+
+    def send(self, robot_id: str, msg: BaseModel) -> None: ...
+
+
+class Unrouted:
+    """The command port of a context nobody has wired yet: sending is a programming error."""
+
+    def send(self, robot_id: str, msg: BaseModel) -> None:
+        raise RuntimeError(
+            f"no command port installed: cannot send {type(msg).__name__} to {robot_id!r}"
+        )
+
+
+def resolve_bidder(settings: Settings) -> tuple[str, Dispatcher]:
+    """The server-side bidder of ``settings`` and its name (``ConfigError`` for a bad one)."""
+    if settings.policy is not None:
+        return f"policy:{settings.policy}", load_bidder(None, settings.policy)
+    return settings.dispatcher, load_bidder(settings.dispatcher, None)
+
+
 class Fleet:
     def __init__(self, settings: Settings) -> None:
-        from fleetbid.service.auctioneer import Auctioneer
-        from fleetbid.service.auth import Authenticator
-        from fleetbid.service.brokers import Brokers
-
         self.settings = settings
         self.world: WorldMap = load_map(settings.map)
         self.step_s = settings.step_s or self.world.cell_size / settings.speed
-        self.bidder_name, self.server_bidder = self._bidder(settings)
+        self.bidder_name, self.server_bidder = resolve_bidder(settings)
         self.engine = make_engine(settings.db)
         self.sessions = make_sessionmaker(self.engine)
         self.lock = threading.RLock()
@@ -64,26 +81,14 @@ class Fleet:
         self.run = RunConfig(
             settings.lookahead, settings.queue, settings.tick_s, settings.bid_window_s
         )
-        self.auth = Authenticator(self)
-        self.brokers = Brokers(self)
-        self.auctioneer = Auctioneer(self)
-        self.vda5050: MasterController | None = None
-        if settings.mqtt:
-            from fleetbid.service.vda5050.master import MasterController
-
-            self.vda5050 = MasterController(self)
+        self.commands: CommandPort = Unrouted()
         self.running = False
-
-    @staticmethod
-    def _bidder(settings: Settings) -> tuple[str, Dispatcher]:
-        if settings.policy is not None:
-            return f"policy:{settings.policy}", load_bidder(None, settings.policy)
-        return settings.dispatcher, load_bidder(settings.dispatcher, None)
 
     # ------------------------------------------------------------------ life cycle
 
-    def start(self, threads: bool = True) -> None:
-        """Migrate the database, restore the clock and K/N, start brokers and auctioneer."""
+    def open(self) -> None:
+        """Migrate the database and restore the clock and K/N (``ConfigError`` when the
+        database cannot be used); the service's threads are started by its composition."""
         try:
             upgrade(self.engine)
         except SQLAlchemyError as exc:
@@ -103,34 +108,6 @@ class Fleet:
             s.commit()
         self.started_at = time.time()
         self.running = True
-        if threads:
-            try:
-                self.brokers.start()
-            except OSError as exc:
-                raise ConfigError("--command-port/--task-port/--bidding-port", str(exc)) from None
-            if self.vda5050 is not None:
-                try:
-                    self.vda5050.start()
-                except ConfigError:
-                    self.brokers.stop()
-                    raise
-            self.auctioneer.start()
-        log.info(
-            "fleetbid service: db=%s K=%d N=%d bidder=%s step=%.3fs",
-            self.engine.url.render_as_string(hide_password=True),
-            self.run.lookahead,
-            self.run.queue,
-            self.bidder_name,
-            self.step_s,
-        )
-
-    def stop(self) -> None:
-        self.running = False
-        self.auctioneer.stop()
-        if self.vda5050 is not None:
-            self.vda5050.stop()
-        self.brokers.stop()
-        self.engine.dispose()
 
     def save_run_config(self) -> None:
         with self.session() as s:
@@ -139,12 +116,10 @@ class Fleet:
             s.commit()
 
     def send(self, robot_id: str, msg: BaseModel) -> None:
-        """Tell one robot something: a VDA 5050 vehicle through the master controller, any
-        other robot over the Command broker (non-blocking, safe inside a transaction)."""
-        if self.vda5050 is not None and self.vda5050.owns(robot_id):
-            self.vda5050.command(robot_id, msg)
-        else:
-            self.brokers.send(robot_id, msg)
+        """Tell one robot something through the installed :class:`CommandPort` (a VDA 5050
+        vehicle through the master controller, any other robot over the Command broker;
+        non-blocking, safe inside a transaction)."""
+        self.commands.send(robot_id, msg)
 
     # ------------------------------------------------------------------ helpers
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import cast
 
+from pydantic import BaseModel
 from sqlalchemy import Table, bindparam, select, update
 from sqlalchemy.orm import Session
 
@@ -248,12 +249,18 @@ def apply_reports(fleet: Fleet, reports: dict[str, Report]) -> dict[str, list[st
     return {rid: ids for rid, ids in held.items() if rid in known and known[rid][0] != REMOVED}
 
 
-def flush_heartbeats(fleet: Fleet, buffer: HeartbeatBuffer) -> None:
-    """Write buffered heartbeats; robots whose task list differs from the server's get a sync."""
+def flush_heartbeats(
+    fleet: Fleet, buffer: HeartbeatBuffer, send: Callable[[str, BaseModel], None]
+) -> None:
+    """Write buffered heartbeats; robots whose task list differs from the server's get a sync.
+
+    The heartbeats came over the Command broker, so the answers go back there: ``send`` is
+    the brokers' own (not :meth:`Fleet.send`, which would route a VDA 5050 vehicle's id to
+    the master)."""
     reports = buffer.take()
     held = apply_reports(fleet, reports)
     for rid in reports.keys() - held.keys():
-        fleet.brokers.send(rid, protocol.Error(reason="unknown robot: register", reregister=True))
+        send(rid, protocol.Error(reason="unknown robot: register", reregister=True))
     stale = [
         rid
         for rid, ids in held.items()
@@ -265,7 +272,7 @@ def flush_heartbeats(fleet: Fleet, buffer: HeartbeatBuffer) -> None:
         for rid in stale:
             robot = s.scalar(select(AMR).where(AMR.id == rid))
             tasks = [task_info(fleet, t) for t in held_tasks(s, rid)]
-            fleet.brokers.send(rid, protocol.Sync(tasks=tasks, paused=bool(robot and robot.paused)))
+            send(rid, protocol.Sync(tasks=tasks, paused=bool(robot and robot.paused)))
 
 
 def sweep_offline(fleet: Fleet) -> list[str]:

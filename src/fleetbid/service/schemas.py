@@ -319,6 +319,17 @@ class HealthPublic(BaseModel):
     robots_online: int
 
 
+class ApiIndex(BaseModel):
+    """``GET /api``: what this server is and where its API is described."""
+
+    name: str
+    version: str
+    docs: str
+    openapi: str
+    dashboard: str
+    resources: dict[str, str]
+
+
 class MapPublic(BaseModel):
     name: str
     grid: tuple[int, int]

@@ -7,10 +7,15 @@ import signal
 import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING
 
 from fleetbid.contracts.errors import ConfigError
 from fleetbid.service.settings import Settings, is_loopback
+
+if TYPE_CHECKING:
+    import uvicorn
+
+    from fleetbid.service.assembly import FleetService
 
 
 @contextmanager
@@ -43,15 +48,16 @@ def check_port(host: str, port: int) -> None:
             ) from None
 
 
-def build_server(settings: Settings) -> tuple[Any, Any]:
-    """A started ``Fleet`` and a uvicorn ``Server`` for its app (``ConfigError`` on bad input)."""
+def build_server(settings: Settings) -> tuple[FleetService, uvicorn.Server]:
+    """A started :class:`FleetService` and a uvicorn ``Server`` for its app (``ConfigError`` on
+    bad input)."""
     import uvicorn
 
     from fleetbid.service.app import create_app
-    from fleetbid.service.fleet import Fleet
+    from fleetbid.service.assembly import FleetService
 
     check_port(settings.host, settings.port)
-    fleet = Fleet(settings)
+    fleet = FleetService(settings)
     fleet.start()
     config = uvicorn.Config(
         create_app(fleet, start=False),

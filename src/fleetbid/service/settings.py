@@ -22,47 +22,44 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="FLEETBID_", extra="ignore")
 
     db: str = Field(
-        "sqlite:///fleetbid.db", description="Database URL (SQLite, MySQL/MariaDB, PostgreSQL)."
+        "sqlite:///fleetbid.db",
+        description="Database URL: sqlite:///file.db (default), mysql://…, postgresql://….",
     )
-    host: str = Field("127.0.0.1", description="Address of the REST API and the brokers.")
+    host: str = Field("127.0.0.1", description="Address of the API and the brokers.")
     port: int = Field(8000, ge=0, le=65535, description="REST API port.")
     command_port: int = Field(
         5555,
         ge=0,
         le=65535,
-        description="Command broker port (robots connect here); 0 = any free port.",
+        description="Command broker port (robots connect here).",
     )
-    task_port: int = Field(
-        5556, ge=0, le=65535, description="Task broker port (announcements); 0 = any free port."
-    )
-    bidding_port: int = Field(
-        5557, ge=0, le=65535, description="Bidding broker port (bids); 0 = any free port."
-    )
+    task_port: int = Field(5556, ge=0, le=65535, description="Task broker port (announcements).")
+    bidding_port: int = Field(5557, ge=0, le=65535, description="Bidding broker port (bids).")
     lookahead: int = Field(5, ge=1, description="Look-ahead K (1 = none).")
     queue: int = Field(0, ge=0, description="Individual queue length N.")
     dispatcher: str = Field(
-        "hungarian", description="Server-side bidder for robots that cannot bid."
+        "hungarian", description="Server-side bids for robots that cannot bid (a SPEC §5 rule)."
     )
     policy: Path | None = Field(
-        None, description="Exported DQN policy folder (policy.npz + policy.json)."
+        None, description="Exported DQN policy folder (policy.json + policy.npz)."
     )
     seed: int = Field(0, description="Seed of the server-side random bidder.")
     runs: Path | None = Field(
-        None, description="Folder of training runs (fleetbid train --out) the dashboard shows."
+        None, description="Folder of training runs (fleetbid train --out) for the dashboard."
     )
     tick_s: float = Field(0.5, gt=0, description="Seconds between auction rounds.")
-    bid_window_s: float = Field(0.2, ge=0, description="Seconds a round waits for robots' bids.")
+    bid_window_s: float = Field(0.2, ge=0, description="Seconds a round waits for bids.")
     heartbeat_timeout_s: float = Field(
-        5.0, gt=0, description="Silence after which a robot is offline."
+        5.0, gt=0, description="Silence [s] after which a robot is offline."
     )
     map: Path | None = Field(
-        None, description="Map file (grid, cell size, stations); default 10 x 10."
+        None, description="Map JSON (grid, cell_size, stations); default 10 x 10."
     )
     speed: float = Field(
-        TURTLEBOT3_SPEED, gt=0, description="Nominal robot speed [m/s] for the step length."
+        TURTLEBOT3_SPEED, gt=0, description="Robot speed [m/s] (TurtleBot3: 0.26)."
     )
     step_s: float | None = Field(
-        None, gt=0, description="Seconds per step; default cell size / speed."
+        None, gt=0, description="Seconds per clock step (default cell size / speed)."
     )
     default_slack: int = Field(
         25, ge=0, description="Deadline slack [steps] when a task gives none."
@@ -72,22 +69,22 @@ class Settings(BaseSettings):
     )
 
     mqtt: str | None = Field(
-        None, description="VDA 5050 master control: MQTT broker mqtt://HOST:PORT (off if unset)."
+        None, description="VDA 5050 master control: MQTT broker mqtt://HOST:PORT."
     )
     mqtt_user: str | None = Field(None, description="MQTT user name.")
-    mqtt_password: SecretStr | None = Field(None, description="MQTT password (a secret).")
-    mqtt_tls: bool = Field(False, description="Connect to the MQTT broker over TLS.")
+    mqtt_password: SecretStr | None = Field(None, description="MQTT password.")
+    mqtt_tls: bool = Field(False, description="Connect to the broker over TLS.")
     mqtt_ca: Path | None = Field(
-        None, description="CA certificate(s) that sign the MQTT broker's (default: system's)."
+        None, description="CA certificate(s) of the MQTT broker's TLS (default: system)."
     )
     vda5050_interface: str = Field("uagv", description="VDA 5050 interfaceName of the topics.")
     vda5050_major: str = Field("v2", description="VDA 5050 majorVersion of the topics.")
     vda5050_version: str = Field("2.0.0", description="VDA 5050 version in message headers.")
     vda5050_state_timeout_s: float = Field(
-        35.0, gt=0, description="State silence after which a VDA 5050 vehicle is not dispatched."
+        35.0, gt=0, description="State silence [s] after which a vehicle is not used."
     )
     vda5050_ability: int = Field(
-        0, ge=0, le=2, description="Ability level of VDA 5050 vehicles (SPEC §2)."
+        0, ge=0, le=2, description="Ability level of VDA 5050 vehicles (0-2)."
     )
     vda5050_vehicles: str | None = Field(
         None, description="Only these vehicles join: MANUFACTURER/SERIAL,… (default: any)."
@@ -95,18 +92,18 @@ class Settings(BaseSettings):
 
     # Security (issue 8, docs/service.md "Authentication")
     auth: Literal["off", "tokens"] = Field(
-        "off", description="API and robot authentication: off, or tokens (fleetbid token)."
+        "off", description="off (default, loopback only) or tokens (fleetbid token create)."
     )
-    insecure: bool = Field(False, description="Allow a non-loopback --host without authentication.")
+    insecure: bool = Field(False, description="Allow a non-loopback --host with --auth off.")
     token_pepper: SecretStr | None = Field(
         None, description="Key of the tokens' HMAC-SHA256 hashes (a secret)."
     )
-    ssl_keyfile: Path | None = Field(None, description="TLS private key of the API (HTTPS).")
+    ssl_keyfile: Path | None = Field(None, description="TLS private key: serve the API over HTTPS.")
     ssl_certfile: Path | None = Field(None, description="TLS certificate chain of the API.")
     task_rate: float = Field(
-        0.0, ge=0, le=1e6, description="Task creations per second per client (0 = no limit)."
+        0.0, ge=0, le=1e6, description="Task creations per second per token/client (0 = no limit)."
     )
-    task_burst: int = Field(20, ge=1, le=1000000, description="Burst of the task rate limit.")
+    task_burst: int = Field(20, ge=1, le=1000000, description="Burst of --task-rate.")
 
     @model_validator(mode="after")
     def _exposure(self) -> Settings:

@@ -67,7 +67,7 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, TypeVar
 
 import jax
@@ -78,6 +78,12 @@ from jax import lax
 from fleetbid.core.auction import MAX_LEVEL, NUM_LEVELS
 from fleetbid.core.observation import MAX_ABILITY, NUM_FEATURES, SLACK_CLIP
 from fleetbid.core.types import AuctionView
+from fleetbid.sim.env_types import EnvParams as EnvParams  # re-exported: env.EnvState etc.
+from fleetbid.sim.env_types import EnvShape as EnvShape
+from fleetbid.sim.env_types import EnvState as EnvState
+from fleetbid.sim.env_types import InstanceArrays as InstanceArrays
+from fleetbid.sim.env_types import Policy as Policy
+from fleetbid.sim.env_types import View as View
 from fleetbid.sim.generator import generate
 from fleetbid.sim.metrics import episode_metrics
 from fleetbid.sim.reference import COMPLETE_REWARD, LATE_PENALTY, MOVE_COST, TEAM_REWARD, UNSET
@@ -92,131 +98,6 @@ MOVE = int(MOVE_COST)
 COMPLETE = int(COMPLETE_REWARD)
 LATE = int(LATE_PENALTY)
 TEAM = int(TEAM_REWARD)
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvShape:
-    """The static, padded sizes one compiled program serves."""
-
-    num_agents: int  # A_max
-    num_tasks: int  # M_max
-    lookahead: int  # K_max
-    queue: int  # N_max
-
-    def __post_init__(self) -> None:
-        if self.num_agents < 1 or self.num_tasks < 1 or self.lookahead < 1 or self.queue < 0:
-            raise ValueError(f"EnvShape needs A, M, K >= 1 and N >= 0, got {self}")
-
-
-# Shape comments give one episode's shape; a batch appends its axes to every field.
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class InstanceArrays:
-    """One episode's instance (:class:`Instance`), padded to an :class:`EnvShape`."""
-
-    width: Array  # () int32, W
-    height: Array  # () int32, H
-    agent_mask: Array  # (A,) bool, real agents
-    agent_pos: Array  # (A, 2) int32, initial cells
-    agent_ability: Array  # (A,) int32
-    task_mask: Array  # (M,) bool, real tasks
-    num_tasks: Array  # () int32, number of real tasks
-    task_id: Array  # (M,) int32, external ids; -1 for padding
-    task_start: Array  # (M, 2) int32
-    task_end: Array  # (M, 2) int32
-    task_create: Array  # (M,) int32, non-decreasing; NEVER for padding
-    task_deadline: Array  # (M,) int32
-    task_ability: Array  # (M,) int32
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class EnvParams:
-    """Per-episode settings; ``shape`` is static (part of the compiled program)."""
-
-    lookahead: Array  # () int32, K with 1 <= K <= K_max
-    queue: Array  # () int32, N with 0 <= N <= N_max
-    max_steps: Array  # () int32, truncation step
-    shape: EnvShape = dataclasses.field(metadata={"static": True})  # in the treedef, not a leaf
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class EnvState:
-    """Everything one episode carries between steps (what the next dispatch sees)."""
-
-    inst: InstanceArrays
-    params: EnvParams
-    t: Array  # () int32, the clock
-    agent_pos: Array  # (A, 2) int32, cells
-    current: Array  # (A,) int32, current task index or -1
-    loaded: Array  # (A,) bool, current task picked up (heading for its end cell)
-    queue: Array  # (A, N_max + 1) int32, individual queue, head first, -1 padded
-    queue_len: Array  # (A,) int32
-    distance: Array  # (A,) int32, cells moved
-    reward: Array  # (A,) int32, episode reward so far
-    lookahead: Array  # (K_max,) int32, the first K tasks of the global queue, -1 padded
-    next_task: Array  # () int32, first task index not yet in the look-ahead buffer
-    completed: Array  # () int32, completed tasks
-    task_assign: Array  # (M,) int32, step of assignment or -1
-    task_pickup: Array  # (M,) int32, step of pickup or -1
-    task_complete: Array  # (M,) int32, step of completion or -1
-    task_agent: Array  # (M,) int32, winner or -1
-    task_agent_pos: Array  # (M, 2) int32, the winner's cell at assignment (report Table 9)
-    terminated: Array  # () bool, all real tasks complete
-    truncated: Array  # () bool, t reached max_steps first
-
-    @property
-    def done(self) -> Array:
-        return self.terminated | self.truncated
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return tuple(self.t.shape)
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class View:
-    """What one auction round may see (SPEC §5): a padded, array-only :class:`AuctionView`."""
-
-    width: Array  # () int32
-    height: Array  # () int32
-    t: Array  # () int32
-    queue_capacity: Array  # () int32, N
-    max_steps: Array  # () int32
-    num_slots: Array  # () int32, K
-    agent_mask: Array  # (A,) bool, real agents
-    agent_pos: Array  # (A, 2) int32, effective positions
-    agent_ability: Array  # (A,) int32
-    agent_held: Array  # (A,) int32, current + individual queue
-    agent_eligible: Array  # (A,) bool, real and held < N + 1
-    slot_task: Array  # (K_max,) int32, task index in the slot or -1
-    slot_valid: Array  # (K_max,) bool
-    task_start: Array  # (K_max, 2) int32, 0 for empty slots
-    task_end: Array  # (K_max, 2) int32
-    task_ability: Array  # (K_max,) int32
-    task_deadline: Array  # (K_max,) int32
-    task_create: Array  # (K_max,) int32
-
-    @property
-    def bid_shape(self) -> tuple[int, ...]:
-        """``(A_max, K_max, *batch)``: the shape of ``bids``."""
-        return (self.agent_mask.shape[0], self.slot_valid.shape[0], *self.t.shape)
-
-    def capable(self) -> Array:
-        """``(A, K_max)``: the slot holds a task the agent can serve (``a_j >= r_i``)."""
-        return (self.agent_ability[:, None] >= self.task_ability[None]) & self.slot_valid[None]
-
-    def distance_to_start(self) -> Array:
-        """``(A, K_max)`` Manhattan distance from each effective position to each task start."""
-        return jnp.abs(self.agent_pos[:, None] - self.task_start[None]).sum(axis=2)
-
-
-Policy = Callable[[Array, View], Array]
-"""A bid policy: ``(key, view) -> view.bid_shape`` int32 levels."""
 
 
 # --------------------------------------------------------------------------- array helpers

@@ -9,23 +9,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
+from fleetbid.contracts.runs import EPISODE_METRICS
 from fleetbid.sim.reference import ReferenceSim
 
-METRICS: tuple[str, ...] = (
-    "reward",
-    "delay_mean",
-    "delay_sum",
-    "lateness_mean",
-    "late_rate",
-    "leadtime_mean",
-    "leadtime_sum",
-    "wait_mean",
-    "norm_distance",
-    "makespan",
-    "completed",
-    "steps",
-    "truncated",
-)
+METRICS: tuple[str, ...] = EPISODE_METRICS  # the §4 names, as the run files store them
 
 
 def episode_metrics(

@@ -6,12 +6,12 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from fleetbid.service.fleet import Fleet
+from fleetbid.service.assembly import FleetService
 
 
-def get_fleet(request: Request) -> Fleet:
-    fleet: Fleet = request.app.state.fleet
+def get_fleet(request: Request) -> FleetService:
+    fleet: FleetService = request.app.state.fleet
     return fleet
 
 
-FleetDep = Annotated[Fleet, Depends(get_fleet)]
+FleetDep = Annotated[FleetService, Depends(get_fleet)]

@@ -35,6 +35,7 @@ from fleetbid.service.robots import list_robots
 from fleetbid.service.schemas import KpiSample, RunCurves, RunSummary
 
 if TYPE_CHECKING:
+    from fleetbid.service.assembly import FleetService
     from fleetbid.service.fleet import Fleet
 
 HOUR_S = 3600.0
@@ -56,7 +57,7 @@ def _task(fleet: Fleet, t: Task) -> dict[str, Any]:
 
 
 class LiveFeed:
-    def __init__(self, fleet: Fleet, interval: float = 0.5, sample_s: float = 5.0) -> None:
+    def __init__(self, fleet: FleetService, interval: float = 0.5, sample_s: float = 5.0) -> None:
         self.fleet = fleet
         self.interval = interval
         self.sample_s = sample_s

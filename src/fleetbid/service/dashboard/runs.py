@@ -1,6 +1,8 @@
 """Training runs under ``fleetbid serve --runs DIR``: each a folder written by
 ``fleetbid train --out`` with ``metrics.csv`` (one row per episode), ``config.json`` and the
-exported policy (``policy.json`` + ``policy.npz``).
+exported policy (``policy.json`` + ``policy.npz``); the folder's format is
+:mod:`fleetbid.contracts.runs`. A run without its own ``metrics.csv`` shows that of its first
+seed folder (``fleetbid train`` writes ``seed_S/metrics.csv``).
 
 The CSV is read generically by column name: any numeric column becomes a curve, missing
 columns and unparsable cells (``""``, ``nan``) are tolerated.
@@ -8,13 +10,18 @@ columns and unparsable cells (``""``, ``nan``) are tolerated.
 
 from __future__ import annotations
 
-import csv
-import json
-import math
 import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from fleetbid.contracts.runs import (
+    CONFIG,
+    has_policy,
+    metrics_file,
+    number_or_none,
+    read_columns,
+    read_json_object,
+)
 from fleetbid.service.errors import Invalid, NotFound
 from fleetbid.service.schemas import RunCurves, RunSummary
 
@@ -46,39 +53,21 @@ def run_dir(fleet: Fleet, name: str, field: str = "run") -> Path:
     return folder
 
 
-def _number(cell: str | None) -> float | None:
-    if cell is None or cell.strip() == "":
-        return None
-    try:
-        x = float(cell)
-    except ValueError:
-        return None
-    return x if math.isfinite(x) else None
-
-
 def read_metrics(path: Path) -> dict[str, list[float | None]]:
     """``metrics.csv`` as ``{column: values}``; non-numeric columns are left out."""
     if not path.is_file():
         return {}
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        cols: dict[str, list[float | None]] = {c: [] for c in reader.fieldnames or [] if c}
-        for row in reader:
-            for c, values in cols.items():
-                values.append(_number(row.get(c)))
+    cells = read_columns(path)
+    cols = {c: [number_or_none(x) for x in v] for c, v in cells.items() if c}
     return {c: v for c, v in cols.items() if any(x is not None for x in v)}
 
 
 def _config(folder: Path) -> dict[str, Any]:
-    try:
-        data = json.loads((folder / "config.json").read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
+    return read_json_object(folder / CONFIG)
 
 
 def summary(folder: Path) -> RunSummary:
-    metrics = read_metrics(folder / "metrics.csv")
+    metrics = read_metrics(metrics_file(folder))
     n = max((len(v) for v in metrics.values()), default=0)
     last = {c: next((x for x in reversed(v) if x is not None), None) for c, v in metrics.items()}
     return RunSummary(
@@ -86,7 +75,7 @@ def summary(folder: Path) -> RunSummary:
         episodes=n,
         columns=sorted(metrics),
         last=last,
-        has_policy=(folder / "policy.json").is_file() and (folder / "policy.npz").is_file(),
+        has_policy=has_policy(folder),
         modified=max(
             (p.stat().st_mtime for p in folder.iterdir() if p.is_file()),
             default=folder.stat().st_mtime,
@@ -109,4 +98,4 @@ def run_curves(fleet: Fleet, name: str) -> RunCurves:
     if root is None or not _is_name(name) or not (root / name).is_dir():
         raise NotFound(f"no run {name!r}")
     folder = root / name
-    return RunCurves(summary=summary(folder), metrics=read_metrics(folder / "metrics.csv"))
+    return RunCurves(summary=summary(folder), metrics=read_metrics(metrics_file(folder)))

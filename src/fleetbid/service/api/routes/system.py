@@ -4,20 +4,22 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
+from fastapi.routing import iter_route_contexts
 from sqlalchemy import text
 
-from fleetbid import __version__
 from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.version import __version__
 from fleetbid.service import robots
 from fleetbid.service.api.deps import FleetDep
 from fleetbid.service.auctioneer import recent_rounds
-from fleetbid.service.auth import OPERATOR_RULE, VIEWER_RULE
+from fleetbid.service.auth import OPERATOR_RULE, PUBLIC_RULE, VIEWER_RULE
 from fleetbid.service.dashboard.runs import run_dir
 from fleetbid.service.db.session import current_revision
 from fleetbid.service.errors import Invalid, NotFound
 from fleetbid.service.metrics import live_metrics
 from fleetbid.service.schemas import (
+    ApiIndex,
     AuctioneerPublic,
     AuctioneerUpdate,
     BrokerHealth,
@@ -30,6 +32,26 @@ from fleetbid.service.schemas import (
 )
 
 router = APIRouter(tags=["system"])
+
+
+@router.get("", response_model=ApiIndex, dependencies=[PUBLIC_RULE])
+def index(request: Request) -> ApiIndex:
+    """The API's index: version, the OpenAPI description and the main resources (open to all:
+    it holds no fleet data)."""
+    app = request.app
+    resources: dict[str, str] = {}
+    for route in iter_route_contexts(app.routes):  # routers included with their prefix
+        parts = str(route.path).split("/")
+        if len(parts) > 2 and parts[1] == "api" and parts[2] and "{" not in parts[2]:
+            resources.setdefault(parts[2], f"/api/{parts[2]}")
+    return ApiIndex(
+        name=str(app.title),
+        version=__version__,
+        docs=str(app.docs_url or ""),
+        openapi=str(app.openapi_url or ""),
+        dashboard="/",
+        resources=dict(sorted(resources.items())),
+    )
 
 
 @router.get("/auctioneer", response_model=AuctioneerPublic, dependencies=[VIEWER_RULE])

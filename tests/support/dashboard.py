@@ -1,7 +1,7 @@
-"""Helpers and fixtures of the dashboard tests (``conftest.py`` registers the fixtures; the
-test modules import the helpers from here, a module name no other test folder uses): a real
-``fleetbid demo`` (server, robot processes, task generator) on free ports, a hand-made runs
-folder, and the Debian Chromium driven by Playwright.
+"""Helpers and fixtures of the dashboard tests (``tests/dashboard/conftest.py`` registers the
+fixtures; the test modules import the helpers from here): a real ``fleetbid demo`` (server,
+robot processes, task generator) on free ports, a hand-made runs folder, and the Debian
+Chromium driven by Playwright.
 
 Chromium is ``/usr/bin/chromium`` (``scripts/ensure-browser.sh`` installs it; Playwright's own
 browser downloads are not used). Without it, or without Playwright, the browser tests are
@@ -16,7 +16,6 @@ import math
 import os
 import shutil
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,7 @@ from typing import Any
 import httpx
 import pytest
 
-from fleetbid_testing import REQUIRE, free_port, wait_until
+from support.common import fleetbid_cmd, free_port, unavailable, wait_until
 
 CHROMIUM = os.environ.get("FLEETBID_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
@@ -35,9 +34,7 @@ ROBOTS = 6
 
 
 def _unavailable(reason: str) -> None:
-    if REQUIRE:
-        pytest.fail(f"FLEETBID_REQUIRE_SERVICES is set but {reason}; run scripts/ensure-browser.sh")
-    pytest.skip(reason)
+    unavailable(reason, "run scripts/ensure-browser.sh")
 
 
 # ----------------------------------------------------------------------------- runs folder
@@ -143,9 +140,8 @@ def demo(tmp_path_factory: pytest.TempPathFactory, runs_dir: Path) -> Iterator[D
     """``fleetbid demo`` with 6 robots at ten times the TurtleBot3's speed (a step is 0.38 s)."""
     tmp = tmp_path_factory.mktemp("demo")
     port = free_port()
-    exe = Path(sys.executable).with_name("fleetbid")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "fleetbid.cli"]
-    cmd += [
+    cmd = [
+        *fleetbid_cmd(),
         "demo",
         "--robots",
         str(ROBOTS),

@@ -28,6 +28,7 @@ from fleetbid.sim.types import EnvConfig
 log = logging.getLogger("fleetbid.demo")
 
 BATCH = 2000  # tasks drawn per generator episode
+RETRY_S = 1.0  # seconds between the generator's tries of a task the server refused
 
 
 def _http(
@@ -41,6 +42,15 @@ def _http(
     with urllib.request.urlopen(req, timeout=10) as resp:
         raw = resp.read()
     return json.loads(raw) if raw else None
+
+
+def _detail(exc: urllib.error.HTTPError) -> str:
+    """The ``detail`` of an error answer, on one line (or the reason phrase)."""
+    try:
+        detail = json.loads(exc.read() or b"null")["detail"]
+    except (ValueError, TypeError, KeyError, OSError):
+        return str(exc.reason)
+    return " ".join(json.dumps(detail)[:200].split())
 
 
 def task_stream(
@@ -79,7 +89,13 @@ def task_stream(
 
 class Demo:
     def __init__(
-        self, settings: Settings, robots: int, per_minute: float | None, seed: int, speed: float
+        self,
+        settings: Settings,
+        robots: int,
+        per_minute: float | None,
+        seed: int,
+        speed: float,
+        vehicles: int = 0,
     ) -> None:
         if robots < 1:
             raise ConfigError("--robots", f"must be >= 1, got {robots}")
@@ -87,6 +103,7 @@ class Demo:
             raise ConfigError("--tasks-per-minute", f"must be >= 0, got {per_minute}")
         self.settings = settings
         self.robots = robots
+        self.vehicles = vehicles  # simulated VDA 5050 vehicles: they register too
         self.seed = seed
         self.speed = speed
         self.stop = threading.Event()
@@ -95,6 +112,8 @@ class Demo:
         self.per_minute = per_minute
         self.token: str | None = None  # --auth tokens: the generator's operator token
         self.robot_tokens: dict[str, str] = {}
+        self.refused: list[dict[str, Any]] = []  # generated tasks the server refused, kept
+        self.retry_at = 0.0  # when the refused tasks are posted again (time.monotonic())
 
     @property
     def api(self) -> str:
@@ -172,31 +191,77 @@ class Demo:
                 p.join(1)
 
     def _wait_for_robots(self) -> bool:
+        """Wait until the whole fleet is registered: the robot agents ``amr-1`` … and the
+        simulated vehicles (a task no registered robot can do would be refused)."""
+        agents = {f"amr-{j + 1}" for j in range(self.robots)}
         while not self.stop.is_set():
             try:
-                if len(_http("GET", f"{self.api}/api/robots", token=self.token)) >= self.robots:
+                ids = {
+                    str(r["id"]) for r in _http("GET", f"{self.api}/api/robots", token=self.token)
+                }
+                if agents <= ids and len(ids) >= self.robots + self.vehicles:
                     return True
             except (urllib.error.URLError, OSError):
                 pass
             self.stop.wait(0.2)
         return False
 
+    def _post(self, task: dict[str, Any]) -> str | None:
+        """POST one generated task, due ``slack_s`` from now; ``None`` once the server stored
+        it, else why it did not."""
+        body = {k: v for k, v in task.items() if k != "slack_s"}
+        deadline = time.time() + float(task["slack_s"])
+        body["deadline"] = datetime.fromtimestamp(deadline, tz=UTC).isoformat()
+        try:
+            _http("POST", f"{self.api}/api/tasks", body, self.token)
+        except urllib.error.HTTPError as exc:
+            return f"HTTP {exc.code} {_detail(exc)}"
+        except (urllib.error.URLError, OSError) as exc:
+            return str(exc)
+        self.posted += 1
+        return None
+
+    def submit(self, task: dict[str, Any]) -> None:
+        """Post a generated task; one the server refuses is kept and posted again every
+        :data:`RETRY_S` (:meth:`retry_refused`), so that no generated task is lost."""
+        why = self._post(task)
+        if why is None:
+            return
+        if not self.refused:
+            self.retry_at = time.monotonic() + RETRY_S
+        self.refused.append(task)
+        log.warning(
+            "generator: POST /api/tasks refused (%s); kept, retrying every %.0f s (%d waiting)",
+            why,
+            RETRY_S,
+            len(self.refused),
+        )
+
+    def retry_refused(self) -> None:
+        """Post the refused tasks again, oldest first; those still refused wait once more."""
+        waiting, self.refused = self.refused, []
+        for i, task in enumerate(waiting):
+            if self.stop.is_set() or self._post(task) is not None:
+                self.refused = waiting[i:] + self.refused
+                break
+            log.warning("generator: a refused task was posted on retry")
+        self.retry_at = time.monotonic() + RETRY_S
+
     def generator(self, step_s: float, grid: tuple[int, int], per_minute: float) -> None:
         if per_minute <= 0 or not self._wait_for_robots():
             return
         t0 = time.monotonic()
-        for offset, body in task_stream(self.robots, per_minute, step_s, self.seed, grid):
-            if self.stop.wait(max(0.0, t0 + offset - time.monotonic())):
-                return
-            slack = body.pop("slack_s")
-            body["deadline"] = datetime.fromtimestamp(time.time() + slack, tz=UTC).isoformat()
-            try:
-                _http("POST", f"{self.api}/api/tasks", body, self.token)
-                self.posted += 1
-            except (urllib.error.URLError, OSError) as exc:
-                if self.stop.wait(0.5):
-                    return  # the server is shutting down
-                log.warning("generator: POST /api/tasks failed (%s)", exc)
+        for offset, task in task_stream(self.robots, per_minute, step_s, self.seed, grid):
+            due = t0 + offset
+            while True:
+                wake = min(due, self.retry_at) if self.refused else due
+                if self.stop.wait(max(0.0, wake - time.monotonic())):
+                    return
+                if self.refused and time.monotonic() >= self.retry_at:
+                    self.retry_refused()
+                if time.monotonic() >= due:
+                    break
+            self.submit(task)
 
     def live_line(self) -> None:
         tty = sys.stdout.isatty()
@@ -237,7 +302,8 @@ def run_demo(
     logging.basicConfig(
         level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    demo = Demo(settings, robots, per_minute, seed, speed)
+    vehicles = vda5050 if vda5050 > 0 and settings.mqtt else 0
+    demo = Demo(settings, robots, per_minute, seed, speed, vehicles)
     fleet, server = build_server(settings)
     if settings.auth == "tokens":
         demo.issue_tokens(fleet)
@@ -255,8 +321,8 @@ def run_demo(
         demo.start_robots(
             fleet.brokers.endpoints["command"], fleet.world.grid, fleet.world.cell_size
         )
-        if vda5050 > 0 and settings.mqtt:
-            demo.start_vda5050(settings, vda5050)
+        if vehicles:
+            demo.start_vda5050(settings, vehicles)
         print(
             f"fleetbid demo: dashboard {demo.api}/  API {demo.api}/api  "
             f"(OpenAPI {demo.api}/docs)\n"

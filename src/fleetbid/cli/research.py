@@ -1,0 +1,371 @@
+"""The research commands over the simulator: ``evaluate``, ``bound``, ``report``, ``render``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from fleetbid.cli.common import (
+    TABLE_METRICS,
+    Agents,
+    Height,
+    JsonFlag,
+    Load,
+    Lookahead,
+    MaxSteps,
+    Queue,
+    Scenario,
+    Seed,
+    Tasks,
+    Width,
+    env_config,
+    err,
+    fmt,
+    load_scenario,
+    out,
+    print_json,
+    progress_bar,
+)
+from fleetbid.contracts.errors import ConfigError
+
+
+def evaluate(
+    dispatcher: Annotated[
+        str,
+        typer.Option(
+            "--dispatcher",
+            "-d",
+            help=(
+                "One dispatcher or a comma list: random, fifo, greedy, hungarian, auction, "
+                "dqn (needs --policy; added to the list when --policy is given)."
+            ),
+        ),
+    ] = "hungarian,greedy,fifo,auction,random",
+    agents: Agents = 4,
+    tasks: Tasks = 20,
+    lookahead: Lookahead = 5,
+    queue: Queue = 0,
+    width: Width = 10,
+    height: Height = 10,
+    load: Load = 0.8,
+    max_steps: MaxSteps = None,
+    scenario: Scenario = None,
+    episodes: Annotated[
+        int, typer.Option("--episodes", "-E", help="Episodes per dispatcher.")
+    ] = 100,
+    seed: Seed = 1,
+    bound_episodes: Annotated[
+        int,
+        typer.Option(
+            "--bound-episodes",
+            help="Also solve the offline reference (OR-Tools) on the first B episodes (0 = off).",
+        ),
+    ] = 0,
+    bound_time_limit: Annotated[
+        float, typer.Option("--bound-time-limit", help="Solver time limit per episode [s].")
+    ] = 1.0,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write a comparison figure (PNG) here.")
+    ] = None,
+    save: Annotated[Path | None, typer.Option("--save", help="Also write the JSON here.")] = None,
+    policy: Annotated[
+        Path | None,
+        typer.Option("--policy", help="Trained DQN (a fleetbid train --out folder) for 'dqn'."),
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Evaluate dispatchers side by side on the same seeds (common random numbers)."""
+    from fleetbid.experiments.evaluate import (
+        evaluate as run_eval,
+    )
+    from fleetbid.experiments.evaluate import (
+        make_setup,
+        offline_comparison,
+        parse_dispatchers,
+        results_json,
+    )
+
+    names = parse_dispatchers(dispatcher, policy)
+    cfg = env_config(agents, tasks, lookahead, queue, width, height, load, max_steps)
+    if bound_episodes < 0:
+        raise ConfigError("--bound-episodes", f"must be >= 0, got {bound_episodes}")
+    if bound_time_limit <= 0:
+        raise ConfigError("--bound-time-limit", f"must be > 0, got {bound_time_limit}")
+    try:
+        setup = make_setup(cfg, episodes, seed, load_scenario(scenario))
+    except ConfigError as exc:
+        raise ConfigError(
+            "--episodes" if exc.field == "episodes" else exc.field, exc.reason
+        ) from None
+    bidder = None
+    if policy is not None:
+        from fleetbid.core.policy import load_policy
+
+        bidder = load_policy(policy, lookahead=setup.config.lookahead, grid=setup.config.grid)
+        if "dqn" not in names:
+            names.insert(0, "dqn")
+
+    err.print(
+        f"fleetbid evaluate: scenario={setup.name} dispatchers={','.join(names)} "
+        f"episodes={episodes} seed={seed} K={setup.config.lookahead} N={setup.config.queue} "
+        f"max_steps={setup.config.horizon}",
+        highlight=False,
+    )
+    with progress_bar() as progress:
+        bar = progress.add_task("episodes", total=len(names) * episodes)
+        results = run_eval(
+            setup, names, on_episode=lambda _n, _e: progress.advance(bar), policy=bidder
+        )
+        offline = None
+        if bound_episodes:
+            bbar = progress.add_task("offline bound", total=min(bound_episodes, episodes))
+            offline = offline_comparison(
+                setup,
+                results,
+                bound_episodes,
+                bound_time_limit,
+                on_episode=lambda _e: progress.advance(bbar),
+            )
+    obj = results_json(setup, results, offline)
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        save.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n")
+    per = obj.get("results", [obj])
+    if plot is not None:
+        from fleetbid.experiments.figures import comparison_figure
+
+        comparison_figure(
+            f"{setup.name}: {episodes} episodes, seed {seed} (95% CI)",
+            per,
+            plot,
+            obj.get("offline"),
+        )
+    if as_json:
+        print_json(obj)
+        return
+
+    table = Table(title=f"{setup.name} — {episodes} episodes, seed {seed}, mean ± 95% CI")
+    table.add_column("dispatcher", style="bold")
+    for _key, label in TABLE_METRICS:
+        table.add_column(label, justify="right")
+    table.add_column("truncated", justify="right")
+    for r in per:
+        table.add_row(
+            r["dispatcher"],
+            *[fmt(r["metrics"][k], r["ci95"][k]) for k, _ in TABLE_METRICS],
+            fmt(r["metrics"]["truncated"]),
+        )
+    out.print(table)
+    if offline is not None:
+        ot = Table(
+            title=(
+                f"Offline reference on episodes 0…{offline['episodes'] - 1} "
+                f"(full information, {offline['time_limit_s']} s per episode)"
+            )
+        )
+        ot.add_column("")
+        for col in ("norm. dist.", "travel", "lead time", "late rate"):
+            ot.add_column(col, justify="right")
+        for name, m in offline["dispatchers_same_episodes"].items():
+            ot.add_row(
+                name, fmt(m["norm_distance"]), "", fmt(m["leadtime_mean"]), fmt(m["late_rate"])
+            )
+        up, lo = offline["upper"], offline["lower"]
+        ot.add_row(
+            "offline solver (upper bound)",
+            fmt(up["norm_distance"]),
+            fmt(up["travel"], digits=1),
+            fmt(up["leadtime_mean"]),
+            fmt(up["late_rate"]),
+        )
+        ot.add_row("lower bound", fmt(lo["norm_distance"]), fmt(lo["travel"], digits=1), "", "")
+        out.print(ot)
+    if plot is not None:
+        out.print(f"figure: {plot}")
+    if save is not None:
+        out.print(f"results: {save}")
+
+
+# ----------------------------------------------------------------------------- bound
+
+
+def bound(
+    agents: Agents = 4,
+    tasks: Tasks = 20,
+    width: Width = 10,
+    height: Height = 10,
+    load: Load = 0.8,
+    scenario: Scenario = None,
+    seed: Seed = 1,
+    episode: Annotated[int, typer.Option("--episode", help="Episode index e.")] = 0,
+    time_limit: Annotated[float, typer.Option("--time-limit", help="Solver time limit [s].")] = 5.0,
+    as_json: JsonFlag = False,
+) -> None:
+    """Offline reference of one episode: the solver's best schedule and a provable lower bound."""
+    from fleetbid.experiments.bound import bound_summary
+    from fleetbid.sim.generator import generate
+
+    if time_limit <= 0:
+        raise ConfigError("--time-limit", f"must be > 0, got {time_limit}")
+    if episode < 0:
+        raise ConfigError("--episode", f"must be >= 0, got {episode}")
+    cfg = env_config(agents, tasks, 1, 0, width, height, load, None).with_(
+        name=f"{agents}A{tasks}T"
+    )
+    inst = load_scenario(scenario)
+    if inst is None:
+        inst = generate(cfg, seed, episode)
+    err.print(
+        f"fleetbid bound: scenario={inst.name} seed={seed} episode={episode} "
+        f"time_limit={time_limit}s",
+        highlight=False,
+    )
+    summary = bound_summary(inst, time_limit)
+    obj = {"scenario": inst.name, "seed": seed, "episode": episode, **summary}
+    if as_json:
+        print_json(json.loads(json.dumps(obj, default=float)))
+        return
+    table = Table(title=f"Offline reference — {inst.name}, seed {seed}, episode {episode}")
+    table.add_column("")
+    table.add_column("value", justify="right")
+    for section in ("upper", "lower"):
+        for key, value in summary.get(section, {}).items():
+            if isinstance(value, int | float):
+                table.add_row(f"{section}.{key}", fmt(float(value)))
+    for key in ("gap", "travel_gap"):
+        if key in summary and isinstance(summary[key], int | float):
+            table.add_row(key, fmt(float(summary[key]), digits=3))
+    out.print(table)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def report(
+    runs_dir: Annotated[Path, typer.Argument(help="A fleetbid sweep folder (RUNS_DIR).")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Report folder (default RUNS_DIR/report).")
+    ] = None,
+    alpha: Annotated[
+        float, typer.Option("--alpha", help="EMA smoothing factor α in (0, 1] (report Eq. 13).")
+    ] = 0.05,
+    compare: Annotated[
+        bool,
+        typer.Option(
+            "--compare/--no-compare",
+            help="Evaluate each run's policy against every dispatcher on held-out episodes.",
+        ),
+    ] = True,
+    eval_episodes: Annotated[
+        int, typer.Option("--eval-episodes", help="Held-out episodes per dispatcher and run.")
+    ] = 20,
+    eval_seed: Annotated[
+        int, typer.Option("--eval-seed", min=0, help="Held-out seed (not a training seed).")
+    ] = 1000,
+    bound_episodes: Annotated[
+        int, typer.Option("--bound-episodes", help="Offline reference on the first B (0 = off).")
+    ] = 2,
+    compare_runs: Annotated[
+        str | None,
+        typer.Option("--compare-runs", help="Compare only these runs (comma list, * patterns)."),
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Figures (PNG, SVG), Table 11 and the held-out comparison of a sweep, and an index.html."""
+    from fleetbid.experiments.report import ReportOptions, write_report
+
+    opts = ReportOptions(
+        alpha=alpha,
+        compare=compare,
+        eval_episodes=eval_episodes,
+        eval_seed=eval_seed,
+        bound_episodes=bound_episodes,
+        compare_runs=compare_runs,
+    )
+    err.print(f"fleetbid report: {runs_dir} alpha={alpha} compare={compare}", highlight=False)
+    with progress_bar() as progress:
+        bar = progress.add_task("report", total=None)
+        manifest = write_report(
+            runs_dir,
+            out_dir,
+            opts,
+            log=lambda m: err.print(m, highlight=False),
+            on_phase=lambda name, total: progress.reset(bar, total=total, description=name),
+            on_advance=lambda: progress.advance(bar),
+        )
+    if as_json:
+        print_json(manifest)
+        return
+    folder = out_dir if out_dir is not None else runs_dir / "report"
+    files = sum(len(f["files"]) for f in manifest["figures"])
+    out.print(
+        f"{len(manifest['runs'])} runs, seeds {','.join(map(str, manifest['seeds']))}: "
+        f"{files} figure files, tables {', '.join(manifest['tables'])}; "
+        f"open {folder / 'index.html'}"
+    )
+
+
+# ----------------------------------------------------------------------------- render
+
+
+def render(
+    dispatcher: Annotated[
+        str, typer.Option("--dispatcher", "-d", help="Classical dispatcher.")
+    ] = "hungarian",
+    agents: Agents = 4,
+    tasks: Tasks = 20,
+    lookahead: Lookahead = 5,
+    queue: Queue = 0,
+    width: Width = 10,
+    height: Height = 10,
+    load: Load = 0.8,
+    max_steps: MaxSteps = None,
+    scenario: Scenario = None,
+    seed: Seed = 1,
+    episode: Annotated[int, typer.Option("--episode", help="Episode index e.")] = 0,
+    out_path: Annotated[
+        Path, typer.Option("--out", help="GIF path; the final frame is written beside it as PNG.")
+    ] = Path("out/episode.gif"),
+    fps: Annotated[int, typer.Option("--fps", help="Frames per second of the GIF.")] = 4,
+) -> None:
+    """Write an animated GIF (and the final frame as PNG) of one episode."""
+    from fleetbid.experiments.evaluate import parse_dispatchers
+    from fleetbid.sim.generator import generate, scenario_config
+    from fleetbid.sim.viewer import render_episode
+
+    (name,) = parse_dispatchers(dispatcher) if "," not in dispatcher else (None,)
+    if name is None:
+        raise ConfigError("--dispatcher", "render takes one dispatcher")
+    if fps < 1:
+        raise ConfigError("--fps", f"must be >= 1, got {fps}")
+    if episode < 0:
+        raise ConfigError("--episode", f"must be >= 0, got {episode}")
+    cfg = env_config(agents, tasks, lookahead, queue, width, height, load, max_steps)
+    inst = load_scenario(scenario)
+    if inst is None:
+        inst = generate(cfg, seed, episode)
+    else:
+        cfg = scenario_config(inst, lookahead, queue, max_steps)
+    if out_path.suffix.lower() != ".gif":
+        raise ConfigError("--out", f"expected a .gif path, got {out_path}")
+    err.print(
+        f"fleetbid render: scenario={inst.name} dispatcher={name} seed={seed} episode={episode}",
+        highlight=False,
+    )
+    info = render_episode(
+        inst,
+        cfg.lookahead,
+        cfg.queue,
+        cfg.horizon,
+        name,
+        seed,
+        out_path,
+        out_path.with_suffix(".png"),
+        fps=fps,
+        episode=episode,
+    )
+    out.print(f"gif: {info['gif']}  png: {info['png']}  frames: {info['frames']}")

@@ -1,0 +1,218 @@
+"""VDA 5050 tests' machinery: the official JSON schemas (``tests/vda5050/schemas``), a spy that
+validates every message it sees, a live server with master control on the broker of
+:mod:`support.mqtt`, simulated vehicles as real ``fleetbid vda5050-sim`` processes, and the
+simulator's fault-injection hook.
+
+Each test uses its own interfaceName (the ``interface`` fixture), so tests (and demos) sharing
+the broker do not see each other.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+import jsonschema
+import pytest
+
+from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
+from support.common import fleetbid_cmd, stop_processes, wait_until
+from support.mqtt import broker_up, publish
+from support.servers import CELL_S
+from support.servers import Live as BaseLive
+
+SCHEMAS = Path(__file__).resolve().parents[1] / "vda5050" / "schemas"
+
+
+def schema(name: str) -> dict[str, Any]:
+    """An official schema from ``schemas/``. The repository's ``instantActions.schema`` still
+    names the action's type ``actionName`` where the VDA 5050 2.0 document and the order schema
+    say ``actionType`` (VDA5050/vd-m-a-5050 issue 20); the copy is kept as published and the
+    one word is corrected here."""
+    data: dict[str, Any] = json.loads((SCHEMAS / f"{name}.schema").read_text(encoding="utf-8"))
+    if name == "instantActions":
+        item = data["properties"]["actions"]["items"]
+        item["required"] = ["actionType" if r == "actionName" else r for r in item["required"]]
+        item["properties"]["actionType"] = item["properties"].pop("actionName")
+    return data
+
+
+def validator(name: str) -> jsonschema.protocols.Validator:
+    s = schema(name)
+    cls = jsonschema.validators.validator_for(s)
+    return cls(s, format_checker=cls.FORMAT_CHECKER)  # type: ignore[call-arg,no-any-return]
+
+
+@pytest.fixture
+def interface() -> str:
+    return f"fbtest{uuid.uuid4().hex[:8]}"
+
+
+class Spy:
+    """Subscribes to every topic of one interface; validates what it sees."""
+
+    def __init__(self, url: str, interface: str) -> None:
+        self.messages: list[tuple[str, dict[str, Any]]] = []
+        self.lock = threading.Lock()
+        host, port, _ = parse_mqtt_url(url)
+        self.client = make_client(f"spy-{uuid.uuid4().hex[:8]}", None, None, False)
+        self.client.on_message = self._on_message
+        self.client.on_connect = lambda c, *_: c.subscribe(f"{interface}/#", qos=1)
+        self.client.connect(host, port, keepalive=10)
+        self.client.loop_start()
+        wait_until(lambda: self.client.is_connected(), 5, "the spy's connection")
+
+    def _on_message(self, _c: Any, _u: Any, msg: Any) -> None:
+        try:
+            data = json.loads(msg.payload)
+        except ValueError:
+            return
+        with self.lock:
+            self.messages.append((msg.topic, data))
+
+    def of(self, kind: str) -> list[dict[str, Any]]:
+        with self.lock:
+            return [d for t, d in self.messages if t.endswith("/" + kind)]
+
+    def validate_all(self) -> int:
+        """Validate every order and instantActions seen (sent by the server) and every state,
+        connection and visualization (sent by the simulator); returns how many."""
+        n = 0
+        for kind in ("order", "instantActions", "state", "connection", "visualization"):
+            v = validator(kind)
+            for data in self.of(kind):
+                v.validate(data)
+                n += 1
+        return n
+
+    def stop(self) -> None:
+        self.client.loop_stop()
+        self.client.disconnect()
+
+
+@pytest.fixture
+def spy(broker: str, interface: str) -> Iterator[Spy]:
+    s = Spy(broker, interface)
+    yield s
+    s.stop()
+
+
+class Live(BaseLive):
+    """A live server with VDA 5050 master control on ``mqtt`` under ``interface``; a vehicle
+    whose state is silent for 2 s is not used."""
+
+    defaults: ClassVar[dict[str, Any]] = {**BaseLive.defaults, "vda5050_state_timeout_s": 2.0}
+
+    def __init__(self, db: str, mqtt: str, interface: str, **overrides: Any) -> None:
+        super().__init__(db, **{"mqtt": mqtt, "vda5050_interface": interface, **overrides})
+
+    def vda(self) -> dict[str, Any]:
+        return dict(self.client.get("/api/vda5050").json())
+
+
+@pytest.fixture(name="live_factory")
+def vda_live_factory(tmp_path: Path, broker: str, interface: str) -> Iterator[Callable[..., Live]]:
+    """``make(**settings)``: a started :class:`Live` on SQLite, the broker and this test's
+    interface (``db``, ``mqtt`` override them); all are stopped at teardown."""
+    started: list[Live] = []
+
+    def make(**overrides: Any) -> Live:
+        db = overrides.pop("db", f"sqlite:///{tmp_path / f'fleet{len(started)}.db'}")
+        mqtt = overrides.pop("mqtt", broker)
+        server = Live(db, mqtt, interface, **overrides)
+        started.append(server)
+        return server
+
+    yield make
+    for server in started:
+        if server.background.thread.is_alive():
+            server.stop()
+
+
+@pytest.fixture
+def spawn_vehicle(
+    tmp_path: Path, broker: str, interface: str
+) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
+    """Start ``fleetbid vda5050-sim`` processes; killed, and their retained messages cleared,
+    at teardown."""
+    procs: list[subprocess.Popen[bytes]] = []
+    serials: list[str] = []
+
+    def spawn(
+        serial: str,
+        position: tuple[int, int] = (0, 0),
+        *extra: str,
+        speed: float = 1.0 / CELL_S,
+        mqtt: str | None = None,
+    ) -> subprocess.Popen[bytes]:
+        log = open(tmp_path / f"{serial}.log", "wb")  # noqa: SIM115 (closed with the process)
+        proc = subprocess.Popen(
+            [
+                *fleetbid_cmd(),
+                "vda5050-sim",
+                "--serial",
+                serial,
+                "--mqtt",
+                mqtt or broker,
+                "--interface",
+                interface,
+                "--position",
+                f"{position[0]},{position[1]}",
+                "--speed",
+                str(speed),
+                "--action-seconds",
+                "0.05",
+                "--state-interval",
+                "0.25",
+                "--visualization-interval",
+                "0.5",
+                *extra,
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        procs.append(proc)
+        serials.append(serial)
+        return proc
+
+    yield spawn
+    stop_processes(procs)
+    if broker_up(broker) is None:
+        host, port, _ = parse_mqtt_url(broker)
+        c = make_client(f"clean-{uuid.uuid4().hex[:8]}", None, None, False)
+        c.connect(host, port)
+        c.loop_start()
+        for serial in serials:
+            c.publish(f"{interface}/v2/fleetbid/{serial}/connection", b"", qos=1, retain=True)
+        time.sleep(0.2)
+        c.loop_stop()
+        c.disconnect()
+
+
+def inject(url: str, interface: str, serial: str, fault: str, **params: Any) -> None:
+    """The simulator's test hook: an instant action ``fleetbidInjectFault``."""
+    msg = {
+        "headerId": 0,
+        "timestamp": "2026-01-01T00:00:00.000Z",
+        "version": "2.0.0",
+        "manufacturer": "fleetbid",
+        "serialNumber": serial,
+        "actions": [
+            {
+                "actionType": "fleetbidInjectFault",
+                "actionId": f"fault-{uuid.uuid4().hex[:6]}",
+                "blockingType": "NONE",
+                "actionParameters": [
+                    {"key": "fault", "value": fault},
+                    *({"key": k, "value": v} for k, v in params.items()),
+                ],
+            }
+        ],
+    }
+    publish(url, f"{interface}/v2/fleetbid/{serial}/instantActions", json.dumps(msg).encode())
