@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fleetbid.contracts import runs
-from fleetbid.learn import run_folder
 from fleetbid.core.dispatchers import DISPATCHERS
+from fleetbid.learn import run_folder
 from fleetbid.sim.generator import generate
 from fleetbid.sim.metrics import METRICS, reference_metrics
 from fleetbid.sim.reference import ReferenceSim
