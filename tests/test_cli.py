@@ -305,3 +305,30 @@ def test_evaluate__bound_episodes_adds_offline_section(capsys):
         assert (
             off["lower"]["norm_distance"] <= off["dispatchers_same_episodes"][name]["norm_distance"]
         )
+
+
+def test_evaluate__scenario_warns_about_the_options_it_overrides(tmp_path, capsys):
+    path = tmp_path / "two.json"
+    path.write_text(json.dumps(SCENARIO))
+    args = ["evaluate", "--scenario", str(path), "-d", "fifo,random", "--episodes", "2"]
+    assert main([*args, "--agents", "7", "--load", "0.5", "--json"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    warnings = [line for line in err if "warning" in line]
+    assert len(warnings) == 1, err
+    assert "--agents" in warnings[0] and "--load" in warnings[0] and "--tasks" not in warnings[0]
+    notes = [line for line in err if "note" in line]
+    assert len(notes) == 1 and "fifo" in notes[0] and "random" not in notes[0], err
+    assert "--episodes 1 is enough" in notes[0]
+    # nothing overridden and one episode: no warning, no note
+    assert main(["evaluate", "--scenario", str(path), "-d", "fifo", "--episodes", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" not in err and "note" not in err
+
+
+def test_bound__scenario_warns_that_seed_and_episode_are_ignored(tmp_path, capsys):
+    path = tmp_path / "two.json"
+    path.write_text(json.dumps(SCENARIO))
+    args = ["bound", "--scenario", str(path), "--seed", "3", "--time-limit", "1", "--json"]
+    assert main(args) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "--seed" in warnings[0] and "--episode" not in warnings[0]

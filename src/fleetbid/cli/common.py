@@ -196,6 +196,26 @@ def env_config(
         raise ConfigError(ENV_FLAGS.get(exc.field, exc.field), exc.reason) from None
 
 
+#: The options a ``--scenario`` file overrides (its grid, robots and tasks are fixed).
+SCENARIO_FIXES = ("agents", "tasks", "width", "height", "load")
+
+
+def warn_scenario_overrides(ctx: typer.Context, names: Sequence[str] = SCENARIO_FIXES) -> None:
+    """With ``--scenario``: one line on stderr naming the options given (on the command line
+    or in the environment) that the scenario file overrides, and so are ignored."""
+    given = []
+    for param in ctx.command.params:
+        source = ctx.get_parameter_source(param.name) if param.name in names else None
+        if source is not None and source.name in ("COMMANDLINE", "ENVIRONMENT"):
+            given.append(param.opts[0])
+    if given:
+        err.print(
+            f"fleetbid {ctx.info_name}: warning: ignoring {', '.join(given)}: "
+            "the --scenario file fixes the episode (its grid, robots and tasks)",
+            highlight=False,
+        )
+
+
 def load_scenario(path: Path | None) -> Any:
     if path is None:
         return None

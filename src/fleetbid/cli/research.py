@@ -29,11 +29,16 @@ from fleetbid.cli.common import (
     out,
     print_json,
     progress_bar,
+    warn_scenario_overrides,
 )
 from fleetbid.contracts.errors import ConfigError
 
+#: The dispatchers that draw random numbers: only they differ between episodes of a scenario.
+STOCHASTIC = frozenset({"random"})
+
 
 def evaluate(
+    ctx: typer.Context,
     dispatcher: Annotated[
         str,
         typer.Option(
@@ -101,6 +106,17 @@ def evaluate(
         raise ConfigError(
             "--episodes" if exc.field == "episodes" else exc.field, exc.reason
         ) from None
+    if scenario is not None:
+        warn_scenario_overrides(ctx)
+        fixed = [n for n in names if n not in STOCHASTIC]
+        if episodes > 1 and fixed:
+            err.print(
+                f"fleetbid evaluate: note: {setup.name} is one fixed episode and "
+                f"{', '.join(fixed)} {'decides' if len(fixed) == 1 else 'decide'} "
+                f"deterministically: each of the {episodes} episodes repeats the first "
+                "(± 0.00), so --episodes 1 is enough",
+                highlight=False,
+            )
     bidder = None
     if policy is not None:
         from fleetbid.core.policy import load_policy
@@ -194,6 +210,7 @@ def evaluate(
 
 
 def bound(
+    ctx: typer.Context,
     agents: Agents = 4,
     tasks: Tasks = 20,
     width: Width = 10,
@@ -219,6 +236,10 @@ def bound(
     inst = load_scenario(scenario)
     if inst is None:
         inst = generate(cfg, seed, episode)
+    else:  # the seed and the episode only pick a generated episode
+        warn_scenario_overrides(
+            ctx, ("agents", "tasks", "width", "height", "load", "seed", "episode")
+        )
     err.print(
         f"fleetbid bound: scenario={inst.name} seed={seed} episode={episode} "
         f"time_limit={time_limit}s",
@@ -313,6 +334,7 @@ def report(
 
 
 def render(
+    ctx: typer.Context,
     dispatcher: Annotated[
         str, typer.Option("--dispatcher", "-d", help="Classical dispatcher.")
     ] = "hungarian",
@@ -349,6 +371,7 @@ def render(
     if inst is None:
         inst = generate(cfg, seed, episode)
     else:
+        warn_scenario_overrides(ctx)
         cfg = scenario_config(inst, lookahead, queue, max_steps)
     if out_path.suffix.lower() != ".gif":
         raise ConfigError("--out", f"expected a .gif path, got {out_path}")
