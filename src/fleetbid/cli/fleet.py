@@ -42,16 +42,19 @@ def serve(**options: Any) -> None:
         from fleetbid.contracts.mqtt import parse_mqtt_url
 
         parse_mqtt_url(settings.mqtt)  # and a bad --mqtt
-    host, port = options["host"], options["port"]
-    web = f"{'https' if settings.ssl_certfile else 'http'}://{host}:{port}"
-    err.print(
-        f"fleetbid serve: dashboard {web}/  API {web}/api "
-        "(OpenAPI /docs), "
-        f"command broker tcp://{host}:{options['command_port']}, "
-        f"K={options['lookahead']} N={options['queue']}, auth {settings.auth}",
-        highlight=False,
-    )
-    run_server(settings)
+
+    def announce(fleet: Any, port: int) -> None:  # once bound: a port 0 shows the one it got
+        web = f"{'https' if settings.ssl_certfile else 'http'}://{settings.host}:{port}"
+        brokers = fleet.brokers.endpoints
+        err.print(
+            f"fleetbid serve: dashboard {web}/  API {web}/api (OpenAPI {web}/docs), "
+            f"brokers: command {brokers['command']}, task {brokers['task']}, "
+            f"bidding {brokers['bidding']}; "
+            f"K={options['lookahead']} N={options['queue']}, auth {settings.auth}",
+            highlight=False,
+        )
+
+    run_server(settings, announce)
 
 
 def _demo_options() -> tuple[Opt, ...]:
@@ -66,6 +69,14 @@ def _demo_options() -> tuple[Opt, ...]:
             "Task arrivals (default: SPEC §2 load 0.8; 0 = off).",
         ),
         alias_option("seed", Seed, 1),
+        Opt(
+            "keep",
+            bool,
+            False,
+            ("--keep",),
+            "Keep the demo's database (made in a temporary folder when no --db is given) "
+            "after it stops; without it the folder is removed. A --db database is never removed.",
+        ),
     )
     vehicles = Opt(
         "vda5050",
@@ -84,32 +95,58 @@ DEMO_OPTIONS = _demo_options()
 
 def demo(**options: Any) -> None:
     """Server on SQLite + N robot agents + a SPEC §2 task generator, with a live metrics line."""
+    import shutil
     import tempfile
 
     from fleetbid.programs.demo import run_demo
 
-    if options["db"] is None:
-        folder = Path(tempfile.mkdtemp(prefix="fleetbid-demo-"))
-        options = {**options, "db": f"sqlite:///{folder / 'fleetbid.db'}"}
     vda5050: int = options["vda5050"]
     values = server_values(options)
     values["mqtt"] = options["mqtt"] or ("mqtt://127.0.0.1:1883" if vda5050 else None)
-    settings = settings_of(**values)
-    run_demo(
-        settings,
-        options["robots"],
-        options["tasks_per_minute"],
-        options["seed"],
-        options["speed"],
-        vda5050=vda5050,
-    )
+    folder: Path | None = None
+    if options["db"] is None:
+        settings_of(**values)  # bad input fails before a folder is made
+        folder = Path(tempfile.mkdtemp(prefix="fleetbid-demo-"))
+        values["db"] = f"sqlite:///{folder / 'fleetbid.db'}"
+    try:
+        run_demo(
+            settings_of(**values),
+            options["robots"],
+            options["tasks_per_minute"],
+            options["seed"],
+            options["speed"],
+            vda5050=vda5050,
+        )
+    finally:
+        if folder is not None and not options["keep"]:
+            shutil.rmtree(folder, ignore_errors=True)
+    if folder is not None:
+        done = "kept" if options["keep"] else "removed (--keep keeps it)"
+        print(f"fleetbid demo: database {folder / 'fleetbid.db'} {done}", flush=True)
 
 
 # ----------------------------------------------------------------------------- robots, load
 
 
+def default_robot_id() -> str:
+    """``robot --id``'s default: this machine's host name (without its domain), which stays
+    the same when the agent restarts, so the server knows the robot again."""
+    import socket
+
+    return socket.gethostname().split(".")[0][:64] or "robot"
+
+
 def robot(
-    robot_id: Annotated[str, typer.Option("--id", help="Robot id (unique in the fleet).")],
+    robot_id: Annotated[
+        str | None,
+        typer.Option(
+            "--id",
+            help=(
+                "Robot id, unique in the fleet (default: this machine's host name; give each "
+                "agent its own --id when several run on one machine)."
+            ),
+        ),
+    ] = None,
     server: Annotated[
         str, typer.Option("--server", help="The server's Command broker, tcp://HOST[:PORT].")
     ] = "tcp://127.0.0.1:5555",
@@ -143,6 +180,7 @@ def robot(
 
     from fleetbid.robot.controller import RobotConfig, run_robot
 
+    robot_id = default_robot_id() if robot_id is None else robot_id
     token = os.environ.get("FLEETBID_ROBOT_TOKEN") or None
     if token_file is not None:
         try:

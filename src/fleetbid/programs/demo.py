@@ -29,6 +29,7 @@ log = logging.getLogger("fleetbid.demo")
 
 BATCH = 2000  # tasks drawn per generator episode
 RETRY_S = 1.0  # seconds between the generator's tries of a task the server refused
+WAIT_NOTE_S = 15.0  # seconds between the generator's lines while the fleet registers
 
 
 def _http(
@@ -194,13 +195,19 @@ class Demo:
         """Wait until the whole fleet is registered: the robot agents ``amr-1`` … and the
         simulated vehicles (a task no registered robot can do would be refused)."""
         agents = {f"amr-{j + 1}" for j in range(self.robots)}
+        fleet = self.robots + self.vehicles
+        said = time.monotonic() + WAIT_NOTE_S  # when to say what the generator waits for
         while not self.stop.is_set():
             try:
-                ids = {
-                    str(r["id"]) for r in _http("GET", f"{self.api}/api/robots", token=self.token)
-                }
-                if agents <= ids and len(ids) >= self.robots + self.vehicles:
+                robots = _http("GET", f"{self.api}/api/robots", token=self.token)
+                ids = {str(r["id"]) for r in robots}
+                if agents <= ids and len(ids) >= fleet:
                     return True
+                if time.monotonic() > said:
+                    log.warning(
+                        "generator: waiting for the fleet: %d of %d registered", len(ids), fleet
+                    )
+                    said = time.monotonic() + WAIT_NOTE_S
             except (urllib.error.URLError, OSError):
                 pass
             self.stop.wait(0.2)
@@ -297,14 +304,20 @@ def run_demo(
     speed: float,
     vda5050: int = 0,
 ) -> None:
-    from fleetbid.service.server import build_server, interrupt_on_sigterm
+    from fleetbid.service.server import build_server, interrupt_on_sigterm, listen_socket
 
     logging.basicConfig(
         level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
     vehicles = vda5050 if vda5050 > 0 and settings.mqtt else 0
     demo = Demo(settings, robots, per_minute, seed, speed, vehicles)
-    fleet, server = build_server(settings)
+    sock = listen_socket(settings)  # --port 0: the port it got is the one printed
+    demo.settings = settings = settings.model_copy(update={"port": int(sock.getsockname()[1])})
+    try:
+        fleet, server = build_server(settings)
+    except BaseException:
+        sock.close()
+        raise
     if settings.auth == "tokens":
         demo.issue_tokens(fleet)
     rate = per_minute
@@ -344,7 +357,7 @@ def run_demo(
     starter.start()
     try:
         with interrupt_on_sigterm():
-            server.run()
+            server.run(sockets=[sock])
     except KeyboardInterrupt:
         pass
     finally:

@@ -19,7 +19,7 @@ from pydantic import BaseModel
 from fleetbid.contracts.errors import ConfigError
 from fleetbid.service.auctioneer import Auctioneer
 from fleetbid.service.auth import Authenticator
-from fleetbid.service.brokers import Brokers
+from fleetbid.service.brokers import BindError, Brokers
 from fleetbid.service.fleet import Fleet
 from fleetbid.service.settings import Settings
 from fleetbid.service.vda5050.master import MasterController
@@ -64,8 +64,11 @@ class FleetService(Fleet):
         if threads:
             try:
                 self.brokers.start()
-            except OSError as exc:
-                raise ConfigError("--command-port/--task-port/--bidding-port", str(exc)) from None
+            except BindError as exc:
+                flag = f"--{exc.broker}-port"
+                raise ConfigError(
+                    flag, f"{exc}: choose another port, or {flag} 0 for any free port"
+                ) from None
             if self.vda5050 is not None:
                 try:
                     self.vda5050.start()

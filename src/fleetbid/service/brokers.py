@@ -43,6 +43,15 @@ log = logging.getLogger("fleetbid.service.brokers")
 POLL_MS = 5
 
 
+class BindError(OSError):
+    """A broker's port cannot be bound (``broker``: command, task or bidding)."""
+
+    def __init__(self, broker: str, port: int, reason: str) -> None:
+        super().__init__(f"the {broker} broker cannot listen on port {port} ({reason})")
+        self.broker = broker
+        self.port = port
+
+
 class Brokers:
     """The three brokers; ``auth`` checks robots' tokens, ``on_bid`` takes every valid bid
     (the auctioneer's :meth:`~fleetbid.service.auctioneer.Auctioneer.receive_bid`)."""
@@ -90,14 +99,18 @@ class Brokers:
         bids = self._ctx.socket(zmq.PULL)
         for sock in (cmd, pub, bids):
             sock.setsockopt(zmq.LINGER, 0)
-        try:
-            self.endpoints["command"] = self._bind(cmd, st.command_port)
-            self.endpoints["task"] = self._bind(pub, st.task_port)
-            self.endpoints["bidding"] = self._bind(bids, st.bidding_port)
-        except zmq.ZMQError as exc:
-            for sock in (cmd, pub, bids):
-                sock.close(0)
-            raise OSError(f"brokers: cannot bind ({exc})") from None
+        wanted = (
+            ("command", cmd, st.command_port),
+            ("task", pub, st.task_port),
+            ("bidding", bids, st.bidding_port),
+        )
+        for name, sock, port in wanted:
+            try:
+                self.endpoints[name] = self._bind(sock, port)
+            except zmq.ZMQError as exc:
+                for s in (cmd, pub, bids):
+                    s.close(0)
+                raise BindError(name, port, exc.strerror.split(" (addr=")[0]) from None
         self._sockets = {"command": cmd, "task": pub, "bidding": bids}
         self._stop.clear()
         self.running = True

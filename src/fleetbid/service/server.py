@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import signal
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
@@ -83,8 +83,30 @@ def freeze_startup_heap() -> None:
     gc.freeze()
 
 
-def serve(settings: Settings) -> None:
-    """Run until interrupted; Ctrl-C (or SIGTERM) stops everything cleanly."""
+def listen_socket(settings: Settings) -> socket.socket:
+    """The API's listening socket, bound here (``port=0``: a free port, no window in which
+    another socket takes it); ``ConfigError`` when the port is taken."""
+    family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    # Accepted connections inherit it: without it each response waited out the client's
+    # 40 ms delayed ACK (uvicorn sets it only on sockets it makes itself).
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    try:
+        sock.bind((settings.host, settings.port))
+    except OSError as exc:
+        sock.close()
+        raise ConfigError(
+            "--port", f"cannot listen on {settings.host}:{settings.port} ({exc.strerror})"
+        ) from None
+    return sock
+
+
+def serve(settings: Settings, announce: Callable[[FleetService, int], None] | None = None) -> None:
+    """Run until interrupted; Ctrl-C (or SIGTERM) stops everything cleanly.
+
+    ``announce(fleet, port)`` runs once every port is bound: the API's ``port`` and the
+    brokers' (``fleet.brokers.endpoints``), so that a port 0 is shown as the one it got."""
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
@@ -95,11 +117,19 @@ def serve(settings: Settings) -> None:
             "authentication is off: anyone who reaches %s may use the API and the brokers",
             settings.host,
         )
-    fleet, server = build_server(settings)
+    sock = listen_socket(settings)
+    port = int(sock.getsockname()[1])
+    try:
+        fleet, server = build_server(settings.model_copy(update={"port": port}))
+    except BaseException:
+        sock.close()
+        raise
+    if announce is not None:
+        announce(fleet, port)
     freeze_startup_heap()
     try:
         with interrupt_on_sigterm():
-            server.run()
+            server.run(sockets=[sock])
     except KeyboardInterrupt:
         pass
     finally:
@@ -116,19 +146,7 @@ class Background:
         import threading
         import time
 
-        family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
-        sock = socket.socket(family, socket.SOCK_STREAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        # Accepted connections inherit it: without it each response waited out the client's
-        # 40 ms delayed ACK (uvicorn sets it only on sockets it makes itself).
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        try:
-            sock.bind((settings.host, settings.port))
-        except OSError as exc:
-            sock.close()
-            raise ConfigError(
-                "--port", f"cannot listen on {settings.host}:{settings.port} ({exc.strerror})"
-            ) from None
+        sock = listen_socket(settings)
         port = int(sock.getsockname()[1])
         self.fleet, self.server = build_server(settings.model_copy(update={"port": port}))
         self.thread = threading.Thread(
