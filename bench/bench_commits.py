@@ -90,19 +90,10 @@ def commit_of(tree: Path, ref: str = "HEAD") -> str:
     ).stdout.strip()
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--base", required=True, help="the commit to compare against")
-    parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds")
-    parser.add_argument("--benches", default="sim,dispatch,service", help="comma list")
-    parser.add_argument("--quick", action="store_true", help="each benchmark's --quick")
-    args = parser.parse_args()
-    benches = [b for b in args.benches.split(",") if b]
-    unknown = sorted(set(benches) - set(BENCHES))
-    if unknown:
-        parser.error(f"--benches: unknown {', '.join(unknown)} (known: {', '.join(BENCHES)})")
-    base_commit = commit_of(HERE, args.base)
-    head_commit = commit_of(HERE)
+def measure(
+    benches: list[str], base_commit: str, rounds: int, quick: bool
+) -> dict[str, dict[str, list[Figures]]]:
+    """Run every benchmark on base and head, interleaved, ``rounds`` times."""
     tmp = Path(tempfile.mkdtemp(prefix="fleetbid-base-"))
     base_tree = tmp / "tree"
     subprocess.run(
@@ -118,13 +109,13 @@ def main() -> None:
     }
     runs: dict[str, dict[str, list[Figures]]] = {b: {"base": [], "head": []} for b in benches}
     try:
-        for rnd in range(args.rounds):
+        for rnd in range(rounds):
             order = ("base", "head") if rnd % 2 == 0 else ("head", "base")
             for bench in benches:
                 for label in order:
                     keep = RESULTS / "commits" / f"{bench}_{label}_{rnd}.json"
-                    print(f"round {rnd + 1}/{args.rounds}: {bench} on {label}", flush=True)
-                    runs[bench][label].append(run_bench(trees[label], bench, args.quick, keep))
+                    print(f"round {rnd + 1}/{rounds}: {bench} on {label}", flush=True)
+                    runs[bench][label].append(run_bench(trees[label], bench, quick, keep))
     finally:
         subprocess.run(
             ["git", "worktree", "remove", "--force", str(base_tree)], cwd=HERE, check=False
@@ -132,12 +123,51 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
         for bench, data in published.items():
             (RESULTS / f"{bench}.json").write_bytes(data)
+    return runs
+
+
+def kept_runs(benches: list[str]) -> dict[str, dict[str, list[Figures]]]:
+    """The figures of the runs kept under ``bench/results/commits/``, round by round."""
+    runs: dict[str, dict[str, list[Figures]]] = {b: {"base": [], "head": []} for b in benches}
+    for bench in benches:
+        for label in ("base", "head"):
+            rnd = 0
+            while (path := RESULTS / "commits" / f"{bench}_{label}_{rnd}.json").exists():
+                runs[bench][label].append(BENCHES[bench][1](json.loads(path.read_text())))
+                rnd += 1
+        done = min(len(runs[bench]["base"]), len(runs[bench]["head"]))
+        runs[bench] = {label: runs[bench][label][:done] for label in ("base", "head")}
+    return runs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--base", required=True, help="the commit to compare against")
+    parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds")
+    parser.add_argument("--benches", default="sim,dispatch,service", help="comma list")
+    parser.add_argument("--quick", action="store_true", help="each benchmark's --quick")
+    parser.add_argument(
+        "--kept",
+        action="store_true",
+        help="only summarise the runs kept under bench/results/commits/ (e.g. of a cut run)",
+    )
+    args = parser.parse_args()
+    benches = [b for b in args.benches.split(",") if b]
+    unknown = sorted(set(benches) - set(BENCHES))
+    if unknown:
+        parser.error(f"--benches: unknown {', '.join(unknown)} (known: {', '.join(BENCHES)})")
+    base_commit = commit_of(HERE, args.base)
+    head_commit = commit_of(HERE)
+    if args.kept:
+        runs = kept_runs(benches)
+    else:
+        runs = measure(benches, base_commit, args.rounds, args.quick)
     rows = []
     for bench in benches:
-        for key in runs[bench]["head"][0]:
+        for key in runs[bench]["head"][0] if runs[bench]["head"] else {}:
             base_v = [r[key] for r in runs[bench]["base"] if key in r]
             head_v = [r[key] for r in runs[bench]["head"] if key in r]
-            if not base_v or len(base_v) != len(head_v):
+            if not base_v or len(base_v) != len(head_v):  # a bench with no complete round
                 continue
             ratios = [h / b for h, b in zip(head_v, base_v, strict=True) if b]
             rows.append(
@@ -155,7 +185,7 @@ def main() -> None:
             "definition": "ratio = head / base within one round; rounds alternate the order",
             "base": base_commit,
             "head": head_commit,
-            "rounds": args.rounds,
+            "rounds": min((len(runs[b]["head"]) for b in benches), default=0),
             "quick": args.quick,
             "load_average_after": list(os.getloadavg()),
             "rows": rows,

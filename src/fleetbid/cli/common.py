@@ -158,6 +158,9 @@ Seed = Annotated[
 ]
 JsonFlag = Annotated[bool, typer.Option("--json", help="Print one JSON object as the last line.")]
 
+#: The environment options' defaults: the report's 4A20T_K5_N0 of ``EnvConfig``.
+ENV = EnvConfig()
+
 #: The flag of each ``EnvConfig`` check's field.
 ENV_FLAGS = {
     "agents": "--agents",
