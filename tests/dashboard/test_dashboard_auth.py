@@ -9,8 +9,6 @@ creates a task (``Authorization: Bearer``).
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,28 +17,21 @@ from typing import Any
 import httpx
 import pytest
 
-from support.common import free_port, wait_until
-from support.dashboard import DESKTOP, Page
+from support.common import wait_until
+from support.dashboard import DESKTOP, DemoProcess, Page
 
 
 @pytest.fixture
 def secure_demo(tmp_path: Path) -> Iterator[tuple[str, str]]:
     """``fleetbid demo --auth tokens`` with 2 robots: ``(url, operator token)``."""
-    port = free_port()
-    exe = Path(sys.executable).with_name("fleetbid")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "fleetbid.cli"]
-    cmd += ["demo", "--auth", "tokens", "--robots", "2", "--speed", "2.6", "--port", str(port)]
-    cmd += ["--command-port", "0", "--task-port", "0", "--bidding-port", "0"]
-    cmd += ["--tasks-per-minute", "0", "--db", f"sqlite:///{tmp_path / 'fleet.db'}"]
-    log = tmp_path / "demo.log"
-    with log.open("wb") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
+    demo = DemoProcess(
+        tmp_path, "--auth", "tokens", "--robots", "2", "--speed", "2.6", "--tasks-per-minute", "0"
+    )
+    url = demo.url
 
     def token() -> str | None:
-        if proc.poll() is not None:
-            raise AssertionError(f"fleetbid demo exited: {log.read_text()[-2000:]}")
-        found = re.search(r"dashboard token \(operator\): (fbt_\S+)", log.read_text())
+        demo.running()
+        found = re.search(r"dashboard token \(operator\): (fbt_\S+)", demo.log.read_text())
         return found.group(1) if found else None
 
     try:
@@ -55,12 +46,7 @@ def secure_demo(tmp_path: Path) -> Iterator[tuple[str, str]]:
         assert httpx.get(f"{url}/api/robots", timeout=10).status_code == 401
         yield url, tok
     finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        demo.stop()
 
 
 def test_dashboard__asks_for_a_token_then_works(browser: Any, secure_demo: tuple[str, str]) -> None:

@@ -14,8 +14,6 @@ The invariants hold on the database afterwards.
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 import threading
 import time
 import uuid
@@ -27,47 +25,15 @@ import pytest
 
 from fleetbid.contracts.vda5050.mapping import task_of_order
 from fleetbid.service.vda5050.master import make_client
-from support.common import fleetbid_cmd, free_port, unavailable, wait_until
+from support.common import popen_logged, wait_until
 from support.faults import assert_invariants
+from support.mqtt import PrivateBroker, private_broker
 from support.reliability import Live
+from support.vda5050 import vehicle_command
+
+__all__ = ["private_broker"]
 
 pytestmark = pytest.mark.slow
-
-MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-
-
-class Mosquitto:
-    def __init__(self, workdir: Path) -> None:
-        if not Path(MOSQUITTO).exists():
-            unavailable("mosquitto is not installed (scripts/ensure-mqtt.sh installs it)")
-        self.port = free_port()
-        self.conf = workdir / "mosquitto.conf"
-        self.conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\n")
-        self.log = workdir / "mosquitto.log"
-        self.proc: subprocess.Popen[bytes] | None = None
-        self.url = f"mqtt://127.0.0.1:{self.port}"
-
-    def start(self) -> None:
-        import socket
-
-        with self.log.open("ab") as log:
-            self.proc = subprocess.Popen(
-                [MOSQUITTO, "-c", str(self.conf)], stdout=log, stderr=subprocess.STDOUT
-            )
-
-        def up() -> bool:
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
-                return True
-            except OSError:
-                return False
-
-        wait_until(up, 10, "the private Mosquitto")
-
-    def kill(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
 
 
 class Wire:
@@ -102,39 +68,17 @@ class Wire:
 
 
 @pytest.fixture
-def broker(tmp_path: Path) -> Iterator[Mosquitto]:
-    b = Mosquitto(tmp_path)
-    b.start()
-    yield b
-    b.kill()
-
-
-@pytest.fixture
-def setup(tmp_path: Path, broker: Mosquitto) -> Iterator[tuple[Live, Wire, str]]:
+def setup(tmp_path: Path, private_broker: PrivateBroker) -> Iterator[tuple[Live, Wire, str]]:
     interface = f"fault{uuid.uuid4().hex[:8]}"
-    live = Live(f"sqlite:///{tmp_path / 'fleet.db'}", mqtt=broker.url, vda5050_interface=interface)
-    wire = Wire(broker.port, interface)
-    with (tmp_path / "vehicle.log").open("ab") as log:
-        vehicle = subprocess.Popen(
-            [
-                *fleetbid_cmd(),
-                "vda5050-sim",
-                "--serial",
-                "v1",
-                "--mqtt",
-                broker.url,
-                "--interface",
-                interface,
-                "--speed",
-                "4",
-                "--action-seconds",
-                "0.05",
-                "--state-interval",
-                "0.25",
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
+    live = Live(
+        f"sqlite:///{tmp_path / 'fleet.db'}", mqtt=private_broker.url, vda5050_interface=interface
+    )
+    wire = Wire(private_broker.port, interface)
+    vehicle = popen_logged(
+        vehicle_command("v1", private_broker.url, interface, speed=4),
+        tmp_path / "vehicle.log",
+        append=True,
+    )
     try:
         wait_until(
             lambda: (
@@ -162,7 +106,7 @@ def status(live: Live, task_id: str) -> str:
 
 
 def test_mqtt_broker_restart_mid_order__state_request_and_one_completion(
-    setup: tuple[Live, Wire, str], broker: Mosquitto
+    setup: tuple[Live, Wire, str], private_broker: PrivateBroker
 ) -> None:
     live, wire, db = setup
     post(live, "long", [0, 0], [9, 9])  # 18 cells at 4 cells/s: about 5 s under way
@@ -173,11 +117,11 @@ def test_mqtt_broker_restart_mid_order__state_request_and_one_completion(
         return int(sent.get("stateRequest", 0))
 
     before = state_requests()
-    broker.kill()
+    private_broker.kill()
     wait_until(lambda: not live.client.get("/api/vda5050").json()["connected"], 10, "lost")
     time.sleep(0.5)
     restarted = time.time()
-    broker.start()
+    private_broker.start()
     wait_until(lambda: live.client.get("/api/vda5050").json()["connected"], 15, "reconnected")
     # the master sends it on reconnecting; the wire, reconnecting on its own back-off, may
     # subscribe too late to see it, so the master's count says it was sent, and the wire

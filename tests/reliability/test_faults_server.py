@@ -26,7 +26,8 @@ from fleetbid.programs.loadtest import Fleet, LoadConfig, Poster
 from fleetbid.service.db.models import Event
 from fleetbid.service.db.session import normalize_url
 from support.common import wait_until
-from support.faults import assert_invariants, shared_postgres_db
+from support.databases import fresh_database
+from support.faults import assert_invariants
 from support.servers import ServeProcess
 
 pytestmark = pytest.mark.slow
@@ -34,11 +35,8 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(params=["sqlite", "postgresql"])
 def db(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'fleet.db'}"
-    else:
-        with shared_postgres_db() as url:
-            yield url
+    with fresh_database(request.param, tmp_path, prefix="fleetbid_fault_") as url:
+        yield url
 
 
 def test_server_sigkill_under_load__nothing_acknowledged_is_lost(db: str, tmp_path: Path) -> None:

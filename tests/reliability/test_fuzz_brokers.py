@@ -24,17 +24,10 @@ from hypothesis import strategies as st
 from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
 from support.common import wait_until
 from support.mqtt import MQTT
-from support.reliability import Live, dispatch_one, mqtt_available, reset
+from support.reliability import Live, any_json, dispatch_one, mqtt_available, reset
+from support.vda5050 import vda_header, vda_state
 
-json_values = st.recursive(
-    st.none()
-    | st.booleans()
-    | st.integers(min_value=-(2**70), max_value=2**70)
-    | st.floats(allow_nan=True, allow_infinity=True)
-    | st.text(max_size=30),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner),
-    max_leaves=10,
-)
+json_values = any_json(max_text=30, max_leaves=10)
 
 ROBOT = "fuzzer"
 VALID_ZMQ: list[dict[str, Any]] = [
@@ -204,43 +197,14 @@ def test_zmq_still_serves_after_fuzz(live_module: Live) -> None:
 # ----------------------------------------------------------------------------- MQTT
 
 
-def _vda_header(man: str, serial: str) -> dict[str, Any]:
-    return {
-        "headerId": 1,
-        "timestamp": "2026-01-01T00:00:00.000Z",
-        "version": "2.0.0",
-        "manufacturer": man,
-        "serialNumber": serial,
-    }
-
-
-def _vda_state(man: str, serial: str, **fields: Any) -> dict[str, Any]:
-    return {
-        **_vda_header(man, serial),
-        "orderId": "",
-        "orderUpdateId": 0,
-        "lastNodeId": "dock",
-        "lastNodeSequenceId": 0,
-        "driving": False,
-        "operatingMode": "AUTOMATIC",
-        "nodeStates": [],
-        "edgeStates": [],
-        "actionStates": [],
-        "batteryState": {"batteryCharge": 90.0, "charging": False},
-        "errors": [],
-        "safetyState": {"eStop": "NONE", "fieldViolation": False},
-        **fields,
-    }
-
-
 def mqtt_payloads(count: int) -> list[tuple[str, bytes]]:
     """``count`` fuzzed (kind, payload) pairs from a fixed seed, plus the classes always sent."""
     import random
 
     rnd = random.Random(8)
     man, serial = "fuzz", "f1"
-    conn = {**_vda_header(man, serial), "connectionState": "ONLINE"}
-    state = _vda_state(man, serial)
+    conn = {**vda_header(man, serial), "connectionState": "ONLINE"}
+    state = vda_state(man, serial)
     out: list[tuple[str, bytes]] = [
         ("state", b"\xff\xfe"),
         ("state", b"[" * 100_000 + b"]" * 100_000),
@@ -320,12 +284,12 @@ def test_mqtt_fuzz_dropped_and_still_serves(
         vda = live_mqtt.client.get("/api/vda5050")
         assert vda.status_code == 200, vda.text
         # the master still takes a valid vehicle after the fuzz
-        good = {**_vda_header("fuzz", "good"), "connectionState": "ONLINE"}
+        good = {**vda_header("fuzz", "good"), "connectionState": "ONLINE"}
         client.publish(
             f"{base}/fuzz/good/connection", json.dumps(good).encode(), qos=1
         ).wait_for_publish(10)
         client.publish(
-            f"{base}/fuzz/good/state", json.dumps(_vda_state("fuzz", "good")).encode(), qos=1
+            f"{base}/fuzz/good/state", json.dumps(vda_state("fuzz", "good")).encode(), qos=1
         ).wait_for_publish(10)
 
         def heard() -> bool:

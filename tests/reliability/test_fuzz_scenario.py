@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fleetbid.cli import main
+from support.reliability import any_json
 
 VALID: dict[str, Any] = {
     "grid": [4, 4],
@@ -28,15 +29,7 @@ VALID: dict[str, Any] = {
     ],
 }
 
-json_values = st.recursive(
-    st.none()
-    | st.booleans()
-    | st.integers(min_value=-(2**70), max_value=2**70)
-    | st.floats(allow_nan=True, allow_infinity=True)
-    | st.text(max_size=20),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner),
-    max_leaves=12,
-)
+json_values = any_json(max_text=20, max_leaves=12)
 
 # Paths into VALID whose value the fuzzer replaces.
 PATHS: list[tuple[Any, ...]] = [

@@ -18,9 +18,9 @@ import zmq
 
 from fleetbid.contracts import protocol
 from fleetbid.service import auth
-from support.common import fleetbid_cmd, wait_until
+from support.common import fleetbid_cmd, stop_processes, wait_until
+from support.robots import RobotProcs
 from support.security import Secure, secure
-from support.servers import CELL_S
 
 __all__ = ["secure"]
 
@@ -42,28 +42,16 @@ def task_status(server: Secure, task: str) -> str:
 
 @pytest.fixture
 def spawn(tmp_path: Path) -> Iterator[Callable[..., None]]:
-    procs: list[subprocess.Popen[bytes]] = []
+    """``spawn(command, robot_id, *extra, env=None)``: a ``fleetbid robot`` process without this
+    environment's ``FLEETBID_ROBOT_TOKEN`` (but with ``env``); all are stopped at teardown."""
+    robots = RobotProcs(tmp_path)
 
     def start(command: str, rid: str, *extra: str, env: dict[str, str] | None = None) -> None:
-        log = open(tmp_path / f"{rid}.log", "wb")  # noqa: SIM115 (closed with the process)
         full_env = {k: v for k, v in os.environ.items() if k != "FLEETBID_ROBOT_TOKEN"}
-        full_env.update(env or {})
-        args = ["robot", "--id", rid, "--server", command, "--speed", str(1 / CELL_S)]
-        args += ["--heartbeat", "0.2", *extra]
-        procs.append(
-            subprocess.Popen(
-                [*fleetbid_cmd(), *args], stdout=log, stderr=subprocess.STDOUT, env=full_env
-            )
-        )
+        robots.spawn(command, rid, (0, 0), *extra, env={**full_env, **(env or {})})
 
     yield start
-    for proc in procs:
-        proc.terminate()
-    for proc in procs:
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    stop_processes(robots.procs)
 
 
 def test_robots__agents_with_and_without_their_token(

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import ssl
 import subprocess
 import time
@@ -19,21 +18,18 @@ from pathlib import Path
 
 import httpx
 import pytest
-from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
 from fleetbid.cli import main
 from fleetbid.service import auth
-from support.common import REQUIRE, fleetbid_cmd, free_port, wait_port
+from support.common import fleetbid_cmd, free_port, popen_logged, stop_process, wait_port
+from support.databases import server_database
 from support.mqtt import MQTT_USERS, Broker, private_mosquitto
 from support.reliability import Live
 from support.security import PEPPER, self_signed, start_secure
+from support.servers import FREE_BROKER_PORTS
 
 __all__ = ["private_mosquitto"]
-
-POSTGRES_ADMIN = os.environ.get(
-    "FLEETBID_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
-)
 
 
 def run_cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -68,14 +64,8 @@ class Served:
     def __init__(self, tmp: Path, *args: str, env: dict[str, str] | None = None) -> None:
         self.port = free_port()
         self.log = tmp / f"serve-{self.port}.log"
-        argv = [*fleetbid_cmd(), "serve", "--port", str(self.port), *args]
-        argv += ["--command-port", "0", "--task-port", "0", "--bidding-port", "0"]
-        self.proc = subprocess.Popen(
-            argv,
-            stdout=self.log.open("wb"),
-            stderr=subprocess.STDOUT,
-            env={**os.environ, **(env or {})},
-        )
+        argv = [*fleetbid_cmd(), "serve", "--port", str(self.port), *args, *FREE_BROKER_PORTS]
+        self.proc = popen_logged(argv, self.log, env={**os.environ, **(env or {})})
         self.url = f"http://127.0.0.1:{self.port}"
         try:
             wait_port(self.port, 60, "fleetbid serve")
@@ -83,13 +73,7 @@ class Served:
             raise AssertionError(self.stop()) from None
 
     def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        stop_process(self.proc)
         return self.log.read_text(errors="replace")
 
 
@@ -239,27 +223,10 @@ def postgres_with_password() -> Iterator[tuple[str, str]]:
 
     The local server trusts loopback, so a made-up password connects; where the admin URL has
     a real password, that one is the secret the test looks for."""
-    name = f"fleetbid_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(
-        POSTGRES_ADMIN, isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3}
-    )
-    try:
-        with admin.connect() as conn:
-            conn.execute(text(f"CREATE DATABASE {name}"))
-    except Exception as exc:
-        admin.dispose()
-        reason = f"PostgreSQL not reachable ({str(exc).splitlines()[0][:120]})"
-        if REQUIRE:
-            pytest.fail(f"FLEETBID_REQUIRE_SERVICES is set but {reason}")
-        pytest.skip(reason)
-    url = make_url(POSTGRES_ADMIN).set(database=name)
-    password = url.password or f"db-secret-{uuid.uuid4().hex[:8]}"
-    try:
+    with server_database("postgresql") as created:
+        url = make_url(created)
+        password = url.password or f"db-secret-{uuid.uuid4().hex[:8]}"
         yield url.set(password=password).render_as_string(hide_password=False), str(password)
-    finally:
-        with admin.connect() as conn:
-            conn.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
-        admin.dispose()
 
 
 def test_server__secrets_never_reach_logs_or_api(

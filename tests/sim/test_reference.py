@@ -32,6 +32,17 @@ def task(sim, tid):
 # --------------------------------------------------------------------------- clock and arrival
 
 
+def cells_driven(sim):
+    """The one agent's cell after each step: a bid of 10 on the first step, then none until the
+    episode is done."""
+    step(sim, [10])
+    path = [sim.agents[0].pos]
+    while not sim.done:
+        step(sim, [0])
+        path.append(sim.agents[0].pos)
+    return path
+
+
 def test_reference__clock_starts_at_zero(scenario, make_sim):
     sim = make_sim(scenario([((0, 0), 0)], [{"start": (1, 1), "end": (2, 2)}]))
     assert sim.t == 0
@@ -315,24 +326,14 @@ def test_reference__pickup_is_t_when_already_on_the_start_cell(scenario, make_si
 
 def test_reference__moves_along_x_first_then_y(scenario, make_sim):
     sim = make_sim(scenario([((0, 0), 0)], [{"start": (2, 2), "end": (2, 3)}]))
-    path = []
-    step(sim, [10])
-    path.append(sim.agents[0].pos)
-    while not sim.done:
-        step(sim, [0])
-        path.append(sim.agents[0].pos)
+    path = cells_driven(sim)
     assert path == [(1, 0), (2, 0), (2, 1), (2, 2), (2, 3)]
     assert (task(sim, 0).pickup, task(sim, 0).complete) == (4, 5)
 
 
 def test_reference__moves_toward_lower_coordinates_x_first(scenario, make_sim):
     sim = make_sim(scenario([((3, 3), 0)], [{"start": (1, 0), "end": (0, 0)}]))
-    path = []
-    step(sim, [10])
-    path.append(sim.agents[0].pos)
-    while not sim.done:
-        step(sim, [0])
-        path.append(sim.agents[0].pos)
+    path = cells_driven(sim)
     assert path == [(2, 3), (1, 3), (1, 2), (1, 1), (1, 0), (0, 0)]
 
 

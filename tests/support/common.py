@@ -5,18 +5,21 @@
 - ``free_port``: a free TCP port on 127.0.0.1; ``wait_port``: wait until one listens;
 - ``wait_until``: poll a predicate until it is truthy, failing with what was awaited;
 - ``fleetbid_cmd``: the argv that runs the ``fleetbid`` command of this environment;
-- ``stop_processes``: terminate child processes, killing those that do not exit.
+- ``popen_logged``: a child process writing its output to a log file;
+- ``stop_process``, ``stop_processes``: signal child processes to stop, killing those that do
+  not exit.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -74,6 +77,32 @@ def fleetbid_cmd(python: str | Path | None = None) -> list[str]:
     return [str(python), "-c", "import sys; from fleetbid.cli import entry; entry()"]
 
 
+def popen_logged(
+    cmd: Sequence[str], log: Path, *, append: bool = False, env: Mapping[str, str] | None = None
+) -> subprocess.Popen[bytes]:
+    """``cmd`` as a child process, its stdout and stderr written to ``log`` (appended to with
+    ``append``, else replaced); ``env``: its whole environment (default: this one's)."""
+    with log.open("ab" if append else "wb") as out:
+        return subprocess.Popen(list(cmd), stdout=out, stderr=subprocess.STDOUT, env=env)
+
+
+def _wait_or_kill(proc: subprocess.Popen[bytes], grace: float) -> None:
+    try:
+        proc.wait(grace)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
+def stop_process(
+    proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM, grace: float = 20
+) -> None:
+    """Send ``sig`` if it still runs, wait ``grace`` s, then kill it."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    _wait_or_kill(proc, grace)
+
+
 def stop_processes(procs: Iterable[subprocess.Popen[bytes]], grace: float = 5) -> None:
     """Terminate the running ones, wait ``grace`` s each, then kill what is left."""
     procs = list(procs)
@@ -81,8 +110,4 @@ def stop_processes(procs: Iterable[subprocess.Popen[bytes]], grace: float = 5) -
         if proc.poll() is None:
             proc.terminate()
     for proc in procs:
-        try:
-            proc.wait(grace)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        _wait_or_kill(proc, grace)

@@ -15,7 +15,6 @@ import json
 import math
 import os
 import shutil
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,16 @@ from typing import Any
 import httpx
 import pytest
 
-from support.common import fleetbid_cmd, free_port, unavailable, wait_until
+from support.common import (
+    fleetbid_cmd,
+    free_port,
+    popen_logged,
+    stop_process,
+    unavailable,
+    wait_until,
+)
+from support.robots import write_policy
+from support.servers import FREE_BROKER_PORTS
 
 CHROMIUM = os.environ.get("FLEETBID_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
@@ -52,36 +60,11 @@ def _write_run(folder: Path, rows: list[dict[str, Any]], config: dict[str, Any])
 def _tiny_policy(folder: Path) -> bool:
     """A valid (untrained) exported MLP policy in ``folder``; False where this build has none."""
     try:
-        import numpy as np
-
-        from fleetbid.core.auction import NUM_LEVELS
-        from fleetbid.core.policy import OBSERVATIONS, POLICY_FORMAT, POLICY_VERSION
-    except ImportError:
+        write_policy(folder, lookahead=5, zero_biases=True)
+        from fleetbid.core.bidders import load_bidder
+        from fleetbid.sim.types import ConfigError
+    except (ImportError, pytest.skip.Exception):
         return False
-    features = list(OBSERVATIONS["features"])
-    meta = {
-        "format": POLICY_FORMAT,
-        "version": POLICY_VERSION,
-        "architecture": "mlp",
-        "observation": "features",
-        "features": features,
-        "lookahead": 5,
-        "grid": [10, 10],
-        "hidden": [8],
-        "decoding": "slot",
-    }
-    rng = np.random.default_rng(0)
-    arrays = {
-        "W0": rng.normal(size=(len(features), 8)).astype(np.float32),
-        "b0": np.zeros(8, np.float32),
-        "W1": rng.normal(size=(8, NUM_LEVELS)).astype(np.float32),
-        "b1": np.zeros(NUM_LEVELS, np.float32),
-    }
-    (folder / "policy.json").write_text(json.dumps(meta))
-    np.savez(folder / "policy.npz", **arrays)  # type: ignore[arg-type]
-    from fleetbid.core.bidders import load_bidder
-    from fleetbid.sim.types import ConfigError
-
     try:
         load_bidder(None, folder)
     except ConfigError:  # the export format moved on: no policy rather than a broken one
@@ -119,12 +102,34 @@ def runs_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # ----------------------------------------------------------------------------- the demo
 
 
-class Demo:
-    def __init__(self, url: str, proc: subprocess.Popen[bytes], log: Path) -> None:
-        self.url = url
-        self.proc = proc
-        self.log = log
-        self.http = httpx.Client(base_url=url, timeout=10)
+class DemoProcess:
+    """``fleetbid demo ARGS`` on a free HTTP port (its brokers on ports the system picks), with
+    SQLite in ``folder`` and its output in ``folder/demo.log``; :meth:`stop` ends it."""
+
+    def __init__(self, folder: Path, *args: str) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = folder / "demo.log"
+        cmd = [*fleetbid_cmd(), "demo", "--port", str(self.port), *FREE_BROKER_PORTS]
+        cmd += ["--db", f"sqlite:///{folder / 'fleet.db'}", *args]
+        self.proc = popen_logged(cmd, self.log)
+
+    def running(self) -> bool:
+        """True while it runs; once it has exited, ``AssertionError`` with the end of its log."""
+        if self.proc.poll() is not None:
+            raise AssertionError(f"fleetbid demo exited: {self.log.read_text()[-2000:]}")
+        return True
+
+    def stop(self) -> None:
+        stop_process(self.proc)
+
+
+class Demo(DemoProcess):
+    """A :class:`DemoProcess` with a client of its API."""
+
+    def __init__(self, folder: Path, *args: str) -> None:
+        super().__init__(folder, *args)
+        self.http = httpx.Client(base_url=self.url, timeout=10)
 
     def get(self, path: str) -> Any:
         r = self.http.get(f"/api{path}")
@@ -134,42 +139,22 @@ class Demo:
     def patch(self, body: dict[str, Any]) -> httpx.Response:
         return self.http.patch("/api/auctioneer", json=body)
 
+    def stop(self) -> None:
+        super().stop()
+        self.http.close()
+
 
 @pytest.fixture(scope="session")
 def demo(tmp_path_factory: pytest.TempPathFactory, runs_dir: Path) -> Iterator[Demo]:
     """``fleetbid demo`` with 6 robots at ten times the TurtleBot3's speed (a step is 0.38 s)."""
-    tmp = tmp_path_factory.mktemp("demo")
-    port = free_port()
-    cmd = [
-        *fleetbid_cmd(),
-        "demo",
-        "--robots",
-        str(ROBOTS),
-        "--tasks-per-minute",
-        "30",
-        "--speed",
-        "2.6",
-        "--port",
-        str(port),
-        "--command-port",
-        "0",
-        "--task-port",
-        "0",
-        "--bidding-port",
-        "0",
-        "--db",
-        f"sqlite:///{tmp / 'fleet.db'}",
-        "--runs",
-        str(runs_dir),
-    ]
-    log = tmp / "demo.log"
-    with log.open("wb") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
-    d = Demo(f"http://127.0.0.1:{port}", proc, log)
+    d = Demo(
+        tmp_path_factory.mktemp("demo"),
+        *("--robots", str(ROBOTS), "--tasks-per-minute", "30", "--speed", "2.6"),
+        *("--runs", str(runs_dir)),
+    )
 
     def ready() -> bool:
-        if proc.poll() is not None:
-            raise AssertionError(f"fleetbid demo exited: {log.read_text()[-2000:]}")
+        d.running()
         try:
             return len(d.get("/robots")) >= ROBOTS
         except httpx.HTTPError:
@@ -179,13 +164,7 @@ def demo(tmp_path_factory: pytest.TempPathFactory, runs_dir: Path) -> Iterator[D
         wait_until(ready, 60, "the demo's robots")
         yield d
     finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-        d.http.close()
+        d.stop()
 
 
 # ----------------------------------------------------------------------------- the browser

@@ -64,14 +64,22 @@ def sqlite_file(folder: Path, name: str = "fleet.db") -> str:
     return f"sqlite:///{folder / name}"
 
 
+@contextmanager
+def fresh_database(kind: str, folder: Path, prefix: str = "fleetbid_") -> Iterator[str]:
+    """The URL of a fresh empty database of ``kind`` (one of ``KINDS``): a SQLite file in
+    ``folder``, else a :func:`server_database` named with ``prefix``."""
+    if kind == "sqlite":
+        yield sqlite_file(folder)
+    else:
+        with server_database(kind, prefix) as url:
+            yield url
+
+
 @pytest.fixture(params=KINDS)
 def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     """A fresh empty database on each of the three servers."""
-    if request.param == "sqlite":
-        yield sqlite_file(tmp_path)
-    else:
-        with server_database(request.param) as url:
-            yield url
+    with fresh_database(request.param, tmp_path) as url:
+        yield url
 
 
 @pytest.fixture

@@ -6,7 +6,9 @@
   ``broker`` fixture gives its URL;
 - ``publish``: one message from a throw-away client;
 - ``mosquitto``: a private Mosquitto on a free port with the shipped ACL and a password file of
-  ``MQTT_USERS`` (optionally TLS only); ``private_mosquitto`` is its fixture.
+  ``MQTT_USERS`` (optionally TLS only); ``private_mosquitto`` is its fixture;
+- ``PrivateBroker``: an anonymous Mosquitto on a free port that a test may kill and start again;
+  ``private_broker`` is its fixture.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 import pytest
 
 from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
-from support.common import free_port, unavailable, wait_port
+from support.common import free_port, popen_logged, stop_process, unavailable, wait_port
 
 MQTT = os.environ.get("FLEETBID_TEST_MQTT", "mqtt://127.0.0.1:1883")
 ROOT = Path(__file__).resolve().parents[2]
@@ -118,15 +120,45 @@ def mosquitto(folder: Path, tls: tuple[Path, Path] | None = None) -> Iterator[Br
         wait_port(port, 10, "mosquitto")
         yield Broker(port, f"{'mqtts' if tls else 'mqtt'}://127.0.0.1:{port}", log)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_process(proc, grace=5)
 
 
 @pytest.fixture
 def private_mosquitto(tmp_path: Path) -> Iterator[Broker]:
     with mosquitto(tmp_path) as broker:
         yield broker
+
+
+class PrivateBroker:
+    """An anonymous Mosquitto of one test on a free port, logging to ``workdir/mosquitto.log``;
+    :meth:`kill` and :meth:`start` again (same port) restart it."""
+
+    def __init__(self, workdir: Path) -> None:
+        if not Path(MOSQUITTO).exists():
+            unavailable("mosquitto is not installed (scripts/ensure-mqtt.sh installs it)")
+        self.port = free_port()
+        self.url = f"mqtt://127.0.0.1:{self.port}"
+        self.conf = workdir / "mosquitto.conf"
+        self.conf.write_text(
+            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+        )
+        self.log = workdir / "mosquitto.log"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        self.proc = popen_logged([MOSQUITTO, "-c", str(self.conf)], self.log, append=True)
+        wait_port(self.port, 10, "the private Mosquitto")
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+
+@pytest.fixture
+def private_broker(tmp_path: Path) -> Iterator[PrivateBroker]:
+    """A started :class:`PrivateBroker`, killed at teardown."""
+    broker = PrivateBroker(tmp_path)
+    broker.start()
+    yield broker
+    broker.kill()

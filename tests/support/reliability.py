@@ -1,6 +1,7 @@
 """The bad-input and fuzz tests' servers: a live server on real sockets (SQLite, uvicorn in a
 thread, ZeroMQ on loopback) whose robots stay online for 5 s of silence, optionally with VDA 5050
-master control on the local Mosquitto; a task end to end; undoing what a fuzzer left.
+master control on the local Mosquitto; a task end to end; undoing what a fuzzer left; the
+fuzzers' JSON values.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import pytest
+from hypothesis import strategies as st
 
 from support.common import wait_until
 from support.mqtt import MQTT, require_broker
@@ -94,3 +96,17 @@ def reset(server: BaseLive) -> None:
             server.client.post(f"/api/tasks/{task['id']}/cancel")
     for robot in server.client.get("/api/robots").json():
         server.client.delete(f"/api/robots/{robot['id']}")
+
+
+def any_json(max_text: int, max_leaves: int) -> st.SearchStrategy[Any]:
+    """Any JSON value, NaN, infinities and integers beyond 64 bits included: strings of up to
+    ``max_text`` characters, lists and objects of up to ``max_leaves`` leaves."""
+    return st.recursive(
+        st.none()
+        | st.booleans()
+        | st.integers(min_value=-(2**70), max_value=2**70)
+        | st.floats(allow_nan=True, allow_infinity=True)
+        | st.text(max_size=max_text),
+        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner),
+        max_leaves=max_leaves,
+    )

@@ -1,9 +1,9 @@
 """Robots of the tests.
 
-- ``spawn_robot``: a fixture starting ``fleetbid robot`` processes (0.05 s per cell), all killed
-  at teardown;
-- ``RobotProcs``: ``fleetbid robot`` processes at a given speed, of this environment or of
-  another one (``command``), killed at :meth:`RobotProcs.close`;
+- ``RobotProcs``: ``fleetbid robot`` processes at a given speed (default 0.05 s per cell), of
+  this environment or of another one (``command``), killed at :meth:`RobotProcs.close`;
+- ``spawn_robot``: a fixture starting ``fleetbid robot`` processes (0.05 s per cell), all
+  stopped at teardown;
 - ``write_policy``: a small exported MLP policy (random weights).
 """
 
@@ -12,78 +12,44 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from support.common import fleetbid_cmd, stop_processes
+from support.common import fleetbid_cmd, popen_logged, stop_processes
 from support.servers import CELL_S
 
 
-@pytest.fixture
-def spawn_robot(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
-    """Start ``fleetbid robot`` processes (0.05 s per cell); all are killed at teardown."""
-    procs: list[subprocess.Popen[bytes]] = []
-
-    def spawn(
-        server: str,
-        robot_id: str,
-        ability: int = 0,
-        position: tuple[int, int] = (0, 0),
-        *extra: str,
-    ) -> subprocess.Popen[bytes]:
-        log = open(tmp_path / f"{robot_id}.log", "wb")  # noqa: SIM115 (closed with the process)
-        proc = subprocess.Popen(
-            [
-                *fleetbid_cmd(),
-                "robot",
-                "--id",
-                robot_id,
-                "--server",
-                server,
-                "--ability",
-                str(ability),
-                "--position",
-                f"{position[0]},{position[1]}",
-                "--speed",
-                str(1.0 / CELL_S),
-                "--cell-size",
-                "1.0",
-                "--heartbeat",
-                "0.2",
-                *extra,
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        procs.append(proc)
-        return proc
-
-    yield spawn
-    stop_processes(procs)
-
-
 class RobotProcs:
-    """``fleetbid robot`` processes (``cell_s`` seconds per cell); killed at :meth:`close`.
-    ``command``: the ``fleetbid`` argv to run (default: this environment's)."""
+    """``fleetbid robot`` processes (``cell_s`` seconds per cell), logging to
+    ``workdir/ROBOT.log``; killed at :meth:`close`. ``command``: the ``fleetbid`` argv to run
+    (default: this environment's)."""
 
-    def __init__(self, workdir: Path, cell_s: float, command: Sequence[str] | None = None) -> None:
+    def __init__(
+        self, workdir: Path, cell_s: float = CELL_S, command: Sequence[str] | None = None
+    ) -> None:
         self.workdir = workdir
         self.cell_s = cell_s
         self.fleetbid = list(command) if command is not None else fleetbid_cmd()
         self.procs: list[subprocess.Popen[bytes]] = []
 
     def spawn(
-        self, server: str, robot_id: str, position: tuple[int, int] = (0, 0)
+        self,
+        server: str,
+        robot_id: str,
+        position: tuple[int, int] = (0, 0),
+        *extra: str,
+        ability: int = 0,
+        env: Mapping[str, str] | None = None,
     ) -> subprocess.Popen[bytes]:
-        log = (self.workdir / f"{robot_id}.log").open("ab")
+        """A robot on the Command broker ``server``; ``extra``: more options (a later one wins);
+        ``env``: its whole environment (default: this one's)."""
         cmd = [*self.fleetbid, "robot", "--id", robot_id, "--server", server]
-        cmd += ["--position", f"{position[0]},{position[1]}", "--speed", str(1.0 / self.cell_s)]
-        cmd += ["--cell-size", "1.0", "--heartbeat", "0.2"]
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-        log.close()
+        cmd += ["--ability", str(ability), "--position", f"{position[0]},{position[1]}"]
+        cmd += ["--speed", str(1.0 / self.cell_s), "--cell-size", "1.0", "--heartbeat", "0.2"]
+        proc = popen_logged([*cmd, *extra], self.workdir / f"{robot_id}.log", append=True, env=env)
         self.procs.append(proc)
         return proc
 
@@ -95,8 +61,28 @@ class RobotProcs:
             proc.wait(5)
 
 
-def write_policy(folder: Path, **meta: object) -> None:
-    """A small MLP in the export format of ``fleetbid.core.policy`` (random weights)."""
+@pytest.fixture
+def spawn_robot(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
+    """``spawn(server, robot_id, ability=0, position=(0, 0), *extra)``: a ``fleetbid robot``
+    process (0.05 s per cell); all are stopped at teardown."""
+    robots = RobotProcs(tmp_path)
+
+    def spawn(
+        server: str,
+        robot_id: str,
+        ability: int = 0,
+        position: tuple[int, int] = (0, 0),
+        *extra: str,
+    ) -> subprocess.Popen[bytes]:
+        return robots.spawn(server, robot_id, position, *extra, ability=ability)
+
+    yield spawn
+    stop_processes(robots.procs)
+
+
+def write_policy(folder: Path, *, zero_biases: bool = False, **meta: object) -> None:
+    """A small MLP in the export format of ``fleetbid.core.policy`` (random weights; with
+    ``zero_biases``, biases of zero); ``meta`` overrides fields of ``policy.json``."""
     policy = pytest.importorskip("fleetbid.core.policy")
     from fleetbid.core import FEATURES
 
@@ -115,6 +101,11 @@ def write_policy(folder: Path, **meta: object) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(0)
     shapes = policy.weight_shapes({**base, "features": list(FEATURES), "hidden": [8]})
-    arrays = {k: rng.normal(size=v).astype(np.float32) for k, v in shapes.items()}
+    arrays = {
+        k: np.zeros(v, np.float32)
+        if zero_biases and k.startswith("b")
+        else rng.normal(size=v).astype(np.float32)
+        for k, v in shapes.items()
+    }
     np.savez(folder / "policy.npz", **arrays)  # type: ignore[arg-type]
     (folder / "policy.json").write_text(json.dumps(base))

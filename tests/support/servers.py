@@ -2,6 +2,7 @@
 
 - ``FAST``: fast clocks for tests (0.05 s per cell and per step, 1 s heartbeat timeout);
   ``FREE_PORTS``: every listening port 0, so the server picks free ones;
+  ``FREE_BROKER_PORTS``: the same for the three brokers as ``fleetbid serve``/``demo`` options;
 - ``Live``: a server in this process on real sockets (``Background``: uvicorn in a thread,
   ZeroMQ on loopback), started with ``FREE_PORTS``, ``FAST`` and the caller's
   ``fleetbid.service.settings.Settings`` fields; ``client`` speaks HTTP to it. Subclasses change
@@ -23,7 +24,7 @@ from typing import Any, ClassVar
 import httpx
 import pytest
 
-from support.common import fleetbid_cmd, free_port, wait_until
+from support.common import fleetbid_cmd, free_port, popen_logged, stop_process, wait_until
 
 CELL_S = 0.05
 FAST: dict[str, Any] = {
@@ -33,6 +34,14 @@ FAST: dict[str, Any] = {
     "step_s": CELL_S,
 }
 FREE_PORTS: dict[str, Any] = {"port": 0, "command_port": 0, "task_port": 0, "bidding_port": 0}
+#: ``--command-port 0 --task-port 0 --bidding-port 0`` (from ``FREE_PORTS``; the HTTP port, which
+#: a test needs to know, is its own)
+FREE_BROKER_PORTS: list[str] = [
+    part
+    for field, port in FREE_PORTS.items()
+    if field != "port"
+    for part in (f"--{field.replace('_', '-')}", str(port))
+]
 
 
 class Live:
@@ -142,7 +151,7 @@ class ServeProcess:
             cmd += [flag, str(port)]
         cmd += ["--tick", str(self.tick), "--bid-window", str(min(0.2, self.tick / 2))]
         cmd += ["--lookahead", str(self.lookahead), *self.extra]
-        self.proc = subprocess.Popen(cmd, stdout=self.log.open("ab"), stderr=subprocess.STDOUT)
+        self.proc = popen_logged(cmd, self.log, append=True)
 
         def up() -> bool:
             assert self.proc is not None
@@ -161,13 +170,8 @@ class ServeProcess:
             self.proc.wait(15)
 
     def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        if self.proc is not None:
+            stop_process(self.proc, signal.SIGINT, 15)
 
 
 def create_random_task(

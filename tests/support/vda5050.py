@@ -22,7 +22,7 @@ import jsonschema
 import pytest
 
 from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
-from support.common import fleetbid_cmd, stop_processes, wait_until
+from support.common import fleetbid_cmd, popen_logged, stop_processes, wait_until
 from support.mqtt import broker_up, publish
 from support.servers import CELL_S
 from support.servers import Live as BaseLive
@@ -135,6 +135,16 @@ def vda_live_factory(tmp_path: Path, broker: str, interface: str) -> Iterator[Ca
             server.stop()
 
 
+def vehicle_command(
+    serial: str, mqtt: str, interface: str, speed: float = 1.0 / CELL_S, *extra: str
+) -> list[str]:
+    """``fleetbid vda5050-sim`` for one vehicle on ``mqtt`` with fast actions (0.05 s) and a
+    state every 0.25 s; ``extra``: more options."""
+    cmd = [*fleetbid_cmd(), "vda5050-sim", "--serial", serial, "--mqtt", mqtt]
+    cmd += ["--interface", interface, "--speed", str(speed)]
+    return [*cmd, "--action-seconds", "0.05", "--state-interval", "0.25", *extra]
+
+
 @pytest.fixture
 def spawn_vehicle(
     tmp_path: Path, broker: str, interface: str
@@ -151,32 +161,9 @@ def spawn_vehicle(
         speed: float = 1.0 / CELL_S,
         mqtt: str | None = None,
     ) -> subprocess.Popen[bytes]:
-        log = open(tmp_path / f"{serial}.log", "wb")  # noqa: SIM115 (closed with the process)
-        proc = subprocess.Popen(
-            [
-                *fleetbid_cmd(),
-                "vda5050-sim",
-                "--serial",
-                serial,
-                "--mqtt",
-                mqtt or broker,
-                "--interface",
-                interface,
-                "--position",
-                f"{position[0]},{position[1]}",
-                "--speed",
-                str(speed),
-                "--action-seconds",
-                "0.05",
-                "--state-interval",
-                "0.25",
-                "--visualization-interval",
-                "0.5",
-                *extra,
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
+        at = ["--position", f"{position[0]},{position[1]}", "--visualization-interval", "0.5"]
+        cmd = vehicle_command(serial, mqtt or broker, interface, speed, *at, *extra)
+        proc = popen_logged(cmd, tmp_path / f"{serial}.log")
         procs.append(proc)
         serials.append(serial)
         return proc
@@ -195,14 +182,41 @@ def spawn_vehicle(
         c.disconnect()
 
 
+def vda_header(manufacturer: str, serial: str, header_id: int = 1) -> dict[str, Any]:
+    """The header fields of a VDA 5050 2.0.0 message (a fixed timestamp)."""
+    return {
+        "headerId": header_id,
+        "timestamp": "2026-01-01T00:00:00.000Z",
+        "version": "2.0.0",
+        "manufacturer": manufacturer,
+        "serialNumber": serial,
+    }
+
+
+def vda_state(manufacturer: str, serial: str, **fields: Any) -> dict[str, Any]:
+    """A valid VDA 5050 state of an idle vehicle at node ``dock``; ``fields`` override."""
+    return {
+        **vda_header(manufacturer, serial),
+        "orderId": "",
+        "orderUpdateId": 0,
+        "lastNodeId": "dock",
+        "lastNodeSequenceId": 0,
+        "driving": False,
+        "operatingMode": "AUTOMATIC",
+        "nodeStates": [],
+        "edgeStates": [],
+        "actionStates": [],
+        "batteryState": {"batteryCharge": 90.0, "charging": False},
+        "errors": [],
+        "safetyState": {"eStop": "NONE", "fieldViolation": False},
+        **fields,
+    }
+
+
 def inject(url: str, interface: str, serial: str, fault: str, **params: Any) -> None:
     """The simulator's test hook: an instant action ``fleetbidInjectFault``."""
     msg = {
-        "headerId": 0,
-        "timestamp": "2026-01-01T00:00:00.000Z",
-        "version": "2.0.0",
-        "manufacturer": "fleetbid",
-        "serialNumber": serial,
+        **vda_header("fleetbid", serial, header_id=0),
         "actions": [
             {
                 "actionType": "fleetbidInjectFault",

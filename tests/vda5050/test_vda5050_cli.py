@@ -7,6 +7,7 @@ import subprocess
 import pytest
 
 from support.common import fleetbid_cmd, free_port
+from support.servers import FREE_BROKER_PORTS
 
 
 @pytest.mark.parametrize(
@@ -26,26 +27,14 @@ def test_cli__bad_input_exits_2_naming_the_option(args: list[str], flag: str) ->
 
 
 def test_cli__serve_with_an_unreachable_broker_exits_2(tmp_path: object) -> None:
-    r = subprocess.run(
-        [
-            *fleetbid_cmd(),
-            "serve",
-            "--db",
-            f"sqlite:///{tmp_path}/f.db",
-            "--port",
-            str(free_port()),
-            "--command-port",
-            "0",
-            "--task-port",
-            "0",
-            "--bidding-port",
-            "0",
-            "--mqtt",
-            f"mqtt://127.0.0.1:{free_port()}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    cmd = [*fleetbid_cmd(), "serve", "--db", f"sqlite:///{tmp_path}/f.db"]
+    cmd += [
+        "--port",
+        str(free_port()),
+        *FREE_BROKER_PORTS,
+        "--mqtt",
+        f"mqtt://127.0.0.1:{free_port()}",
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert "error: --mqtt: cannot reach the MQTT broker" in r.stderr

@@ -9,16 +9,24 @@ import subprocess
 from collections.abc import Callable
 from typing import Any
 
-from support.common import wait_until
+from support.common import stop_process, wait_until
 from support.mqtt import publish
-from support.servers import CELL_S
-from support.vda5050 import Live, Spy, inject, validator
+from support.robots import RobotProcs
+from support.vda5050 import Live, Spy, inject, validator, vda_state
 
 Spawn = Callable[..., subprocess.Popen[bytes]]
 
 
 def _events(live: Live, task_id: str) -> list[str]:
     return [str(e["cause"]) for e in live.task(task_id)["events"]]
+
+
+def _wait_accepted(live: Live, task_id: str) -> None:
+    wait_until(
+        lambda: any(c.startswith("vehicle accepted") for c in _events(live, task_id)),
+        10,
+        "the order accepted",
+    )
 
 
 def test_vehicles__come_online_receive_orders_complete_through_pick_and_drop(
@@ -58,28 +66,9 @@ def test_vehicles__come_online_receive_orders_complete_through_pick_and_drop(
 def test_mixed_fleet__robot_agents_and_vda5050_vehicles_share_one_auction(
     live_factory: Callable[..., Live], spawn_vehicle: Spawn, spy: Spy, tmp_path: Any
 ) -> None:
-    from support.common import fleetbid_cmd
-
     live = live_factory()
     spawn_vehicle("mix", (0, 0))
-    agent = subprocess.Popen(
-        [
-            *fleetbid_cmd(),
-            "robot",
-            "--id",
-            "amr-1",
-            "--server",
-            live.command,
-            "--position",
-            "9,9",
-            "--speed",
-            str(1.0 / CELL_S),
-            "--heartbeat",
-            "0.2",
-        ],
-        stdout=open(tmp_path / "amr.log", "wb"),  # noqa: SIM115
-        stderr=subprocess.STDOUT,
-    )
+    agent = RobotProcs(tmp_path).spawn(live.command, "amr-1", (9, 9))
     try:
         live.wait_online("fleetbid-mix")
         live.wait_online("amr-1")
@@ -92,8 +81,7 @@ def test_mixed_fleet__robot_agents_and_vda5050_vehicles_share_one_auction(
         assert any(r["robots"] == 2 for r in rounds), rounds
         assert spy.validate_all() > 0
     finally:
-        agent.terminate()
-        agent.wait(10)
+        stop_process(agent, grace=10)
 
 
 def test_killed_vehicle__last_will_requeues_unstarted_tasks(
@@ -103,11 +91,7 @@ def test_killed_vehicle__last_will_requeues_unstarted_tasks(
     proc = spawn_vehicle("slow", (0, 0), speed=0.5)
     live.wait_online("fleetbid-slow")
     task = live.post_task([9, 9], [9, 0])
-    wait_until(
-        lambda: any(c.startswith("vehicle accepted") for c in _events(live, task["id"])),
-        10,
-        "the order accepted",
-    )
+    _wait_accepted(live, task["id"])
     proc.send_signal(signal.SIGKILL)
     proc.wait(5)
     back = live.wait_status(task["id"], "queued", 10)
@@ -145,11 +129,7 @@ def test_cancel__active_order_is_cancelled_on_the_vehicle(
     spawn_vehicle("busy", (0, 0), speed=1.0)
     live.wait_online("fleetbid-busy")
     task = live.post_task([9, 9], [0, 9])
-    wait_until(
-        lambda: any(c.startswith("vehicle accepted") for c in _events(live, task["id"])),
-        10,
-        "the order accepted",
-    )
+    _wait_accepted(live, task["id"])
     r = live.client.post(f"/api/tasks/{task['id']}/cancel")
     assert r.status_code == 200 and r.json()["status"] == "cancelled"
     wait_until(
@@ -185,25 +165,7 @@ def test_bad_messages__rejected_counted_logged_and_the_server_goes_on(
     base = f"{interface}/v2"
     publish(broker, f"{base}/fleetbid/ok/state", b"{this is not json")
     publish(broker, f"{base}/fleetbid/ok/state", json.dumps({"headerId": 1}).encode())
-    good_state = {
-        "headerId": 1,
-        "timestamp": "2026-01-01T00:00:00.000Z",
-        "version": "2.0.0",
-        "manufacturer": "ghost",
-        "serialNumber": "g1",
-        "orderId": "",
-        "orderUpdateId": 0,
-        "lastNodeId": "dock",
-        "lastNodeSequenceId": 0,
-        "driving": False,
-        "operatingMode": "AUTOMATIC",
-        "nodeStates": [],
-        "edgeStates": [],
-        "actionStates": [],
-        "batteryState": {"batteryCharge": 90.0, "charging": False},
-        "errors": [],
-        "safetyState": {"eStop": "NONE", "fieldViolation": False},
-    }
+    good_state = vda_state("ghost", "g1")
     validator("state").validate(good_state)
     publish(broker, f"{base}/ghost/g1/state", json.dumps(good_state).encode())
     publish(

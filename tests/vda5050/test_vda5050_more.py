@@ -11,6 +11,7 @@ import httpx
 
 from support.common import fleetbid_cmd, free_port, wait_until
 from support.mqtt import publish
+from support.servers import FREE_BROKER_PORTS
 from support.vda5050 import Live, Spy
 
 
@@ -21,7 +22,7 @@ def test_demo__vda5050_vehicles_beside_robot_agents(
     cmd = [
         *fleetbid_cmd(), "demo", "--robots", "1", "--vda5050", "2", "--mqtt", broker,
         "--vda5050-interface", interface, "--tasks-per-minute", "240", "--speed", "20",
-        "--port", str(port), "--command-port", "0", "--task-port", "0", "--bidding-port", "0",
+        "--port", str(port), *FREE_BROKER_PORTS,
         "--tick", "0.05", "--bid-window", "0.05", "--db", f"sqlite:///{tmp_path / 'demo.db'}",
     ]  # fmt: skip
     log = tmp_path / "demo.log"

@@ -2,64 +2,21 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from collections.abc import Callable
 
-import pytest
-
-from support.common import REQUIRE, free_port, wait_until
-from support.mqtt import broker_up
+from support.common import wait_until
+from support.mqtt import PrivateBroker, private_broker
 from support.vda5050 import Live
 
-
-class Mosquitto:
-    def __init__(self, workdir: Path) -> None:
-        self.port = free_port()
-        self.conf = workdir / "mosquitto.conf"
-        self.conf.write_text(
-            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-        )
-        self.log = workdir / "mosquitto.log"
-        self.proc: subprocess.Popen[bytes] | None = None
-
-    @property
-    def url(self) -> str:
-        return f"mqtt://127.0.0.1:{self.port}"
-
-    def start(self) -> None:
-        exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-        self.proc = subprocess.Popen(
-            [exe, "-c", str(self.conf)],
-            stdout=open(self.log, "ab"),  # noqa: SIM115
-            stderr=subprocess.STDOUT,
-        )
-        wait_until(lambda: broker_up(self.url) is None, 5, "the private broker")
-
-    def kill(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-
-
-@pytest.fixture
-def private_broker(tmp_path: Path) -> Iterator[Mosquitto]:
-    if shutil.which("mosquitto") is None and not Path("/usr/sbin/mosquitto").exists():
-        if REQUIRE:
-            pytest.fail("FLEETBID_REQUIRE_SERVICES is set but mosquitto is not installed")
-        pytest.skip("mosquitto is not installed (scripts/ensure-mqtt.sh installs it)")
-    b = Mosquitto(tmp_path)
-    b.start()
-    yield b
-    b.kill()
+__all__ = ["private_broker"]
 
 
 def test_broker_restart__server_and_vehicle_reconnect_and_resynchronise(
     live_factory: Callable[..., Live],
     spawn_vehicle: Callable[..., subprocess.Popen[bytes]],
-    private_broker: Mosquitto,
+    private_broker: PrivateBroker,
 ) -> None:
     live = live_factory(mqtt=private_broker.url, vda5050_state_timeout_s=1.0)
     spawn_vehicle("phoenix", (0, 0), mqtt=private_broker.url)
