@@ -5,6 +5,7 @@ run-time switch of the dispatcher (422 naming the field on bad input)."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -99,7 +100,44 @@ def test_runs__listed_and_read_by_column_name(demo: Demo) -> None:
     curves = demo.get("/runs/partial")["metrics"]
     assert curves["reward"][:5] == [-100.0, -99.0, -98.0, None, -96.0]
     assert demo.http.get("/api/runs/nope").status_code == 404
-    assert demo.http.get("/api/runs/..").status_code == 404  # never outside --runs
+    # never outside --runs: ".." percent-encoded reaches the route (httpx folds a plain
+    # "/api/runs/.." into "/api", the API index, before sending it)
+    assert demo.http.get("/api/runs/%2E%2E").status_code == 404
+
+
+def test_runs__a_real_fleetbid_train_run_shows_its_curves(tmp_path: Path) -> None:
+    """Issue 21: ``fleetbid train`` writes ``seed_S/metrics.csv``; the training view must read it
+    (a run of several seeds shows its lowest seed: seed_2 of 10,2, not seed_10 by name)."""
+    from fleetbid.cli import main
+    from fleetbid.contracts.runs import METRIC_COLUMNS, read_columns
+    from support.servers import Live
+
+    runs = tmp_path / "runs"
+    tiny = ["--agents", "3", "--tasks", "8", "--lookahead", "2", "--episodes", "4"]
+    tiny += ["--set", "learning_starts=32", "--set", "batch_size=16", "--set", "val_episodes=0"]
+    tiny += ["--device", "cpu"]
+    assert main(["train", *tiny, "--out", str(runs / "one")]) == 0
+    assert main(["train", *tiny, "--seeds", "10,2", "--out", str(runs / "two")]) == 0
+    assert not (runs / "two" / "metrics.csv").exists()  # only seed_S/metrics.csv
+    live = Live(f"sqlite:///{tmp_path / 'fleet.db'}", runs=runs)
+    try:
+        listed = {r["name"]: r for r in live.client.get("/api/runs").json()}
+        assert set(listed) == {"one", "two"}
+        for r in listed.values():
+            assert r["episodes"] == 4 and r["has_policy"]
+            assert set(r["columns"]) >= {"episode", "reward", "delay_mean", "epsilon", "loss"}
+            assert set(r["columns"]) <= set(METRIC_COLUMNS)
+            assert r["last"]["reward"] is not None
+        assert listed["two"]["config"]["seeds"] == [10, 2]
+        for name, seed in (("one", 0), ("two", 2)):
+            got = live.client.get(f"/api/runs/{name}").json()  # what training.js draws
+            assert got["summary"]["episodes"] == 4
+            assert got["metrics"]["episode"] == [0.0, 1.0, 2.0, 3.0]
+            want = read_columns(runs / name / f"seed_{seed}" / "metrics.csv")
+            for col in ("reward", "delay_mean", "epsilon"):
+                assert got["metrics"][col] == [float(str(x)) for x in want[col]], col
+    finally:
+        live.stop()
 
 
 def test_metrics_history__samples_of_the_last_hour(demo: Demo) -> None:

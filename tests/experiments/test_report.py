@@ -14,6 +14,7 @@ import pytest
 from fleetbid.cli import main
 from fleetbid.contracts.runs import METRIC_COLUMNS, RESULT_COLUMNS
 from fleetbid.experiments.report_data import ema, seed_band
+from support.robots import write_policy
 
 AGENTS = (4, 10)
 LOOKAHEADS = (1, 5)
@@ -268,8 +269,6 @@ def test_report__bad_input_exits_2_with_one_line(tmp_path, capsys):
 
 
 def test_report__held_out_comparison_with_a_tiny_policy(tmp_path, capsys):
-    from fleetbid.core.auction import NUM_LEVELS
-    from fleetbid.core.policy import OBSERVATIONS, POLICY_FORMAT, POLICY_VERSION
     from fleetbid.learn.config import DQNConfig
 
     root = tmp_path / "sweep"
@@ -277,27 +276,7 @@ def test_report__held_out_comparison_with_a_tiny_policy(tmp_path, capsys):
     run.mkdir(parents=True)
     cfg = DQNConfig(agents=2, tasks=5, lookahead=5, queue=0, episodes=EPISODES, seeds=(0,))
     (run / "config.json").write_text(json.dumps(cfg.to_json()))
-    features = list(OBSERVATIONS["features"])
-    meta = {
-        "format": POLICY_FORMAT,
-        "version": POLICY_VERSION,
-        "architecture": "mlp",
-        "observation": "features",
-        "features": features,
-        "lookahead": 5,
-        "grid": [10, 10],
-        "hidden": [8],
-        "decoding": "slot",
-    }
-    rng = np.random.default_rng(0)
-    (run / "policy.json").write_text(json.dumps(meta))
-    np.savez(
-        run / "policy.npz",
-        W0=rng.normal(size=(len(features), 8)).astype(np.float32),
-        b0=np.zeros(8, np.float32),
-        W1=rng.normal(size=(8, NUM_LEVELS)).astype(np.float32),
-        b1=np.zeros(NUM_LEVELS, np.float32),
-    )
+    write_policy(run, lookahead=5, zero_biases=True)
     rows = [row(2, 5, 0, 0, e) | {"run": "2A5T_K5_N0", "tasks": 5} for e in range(EPISODES)]
     write_csv(root / "results.csv", rows)
     code, err = run_report(
@@ -329,3 +308,63 @@ def test_report__held_out_comparison_with_a_tiny_policy(tmp_path, capsys):
         assert (out / "figures" / f"2A5T_K5_N0_compare.{ext}").stat().st_size > 1000
         assert f"figures/2A5T_K5_N0_compare.{ext}" in page
     assert "comparison.md" in page and "dqn (report)" in (out / "comparison.md").read_text()
+
+
+# ----------------------------------------------------------------------------- findings' rules
+
+
+def _hand_run(a: int, k: int, n: int, curve: list[float]) -> object:
+    """One seed's hand-made reward curve as a RunData (α = 1 below: the EMA is the curve)."""
+    from fleetbid.experiments.report_data import RunData
+
+    values = {c: np.ones((1, len(curve))) for c in METRIC_COLUMNS}
+    values["reward"] = np.asarray([curve], dtype=np.float64)
+    return RunData(
+        run=f"{a}A20T_K{k}_N{n}",
+        agents=a,
+        tasks=20,
+        lookahead=k,
+        queue=n,
+        preset="report",
+        seeds=(0,),
+        episodes=np.arange(len(curve), dtype=np.float64),
+        values=values,
+    )
+
+
+def _bump(start: float, peak: float, end: float, at: int = 5, episodes: int = 20) -> list[float]:
+    """``start``, a straight rise to ``peak`` at episode ``at``, a straight fall to ``end``."""
+    up = np.linspace(start, peak, at + 1)
+    down = np.linspace(peak, end, episodes - at)[1:]
+    return [float(v) for v in np.concatenate([up, down])]
+
+
+def test_findings__a_flat_curve_neither_improves_nor_collapses():
+    from fleetbid.experiments.report_findings import findings
+
+    # issue 21: initial 5552, peak 5552, final 5550 read as "K1 improves, peaks, deteriorates"
+    flat = [
+        _hand_run(4, 1, 0, _bump(5552.1, 5552.4, 5550.0)),
+        _hand_run(4, 5, 0, _bump(5552.1, 5552.3, 5552.2)),
+        _hand_run(4, 20, 0, _bump(5552.1, 5552.2, 5549.0)),  # the least "growth", by 0.02 pt
+        _hand_run(4, 5, 4, _bump(5552.1, 5552.4, 5551.9)),
+    ]
+    verdicts = {f.key: f.verdict for f in findings(flat, alpha=1.0)}
+    assert verdicts["k1_peaks"] == "does not reproduce"
+    assert verdicts["k20_least"] == "does not reproduce"
+    assert verdicts["n4_collapses"] == "does not reproduce"
+    text = {f.key: f for f in findings(flat, alpha=1.0)}
+    assert "within the margin" in text["k20_least"].numbers[0]
+    assert "1%" in text["k1_peaks"].rule and "1%" in text["n4_collapses"].rule
+
+    # the same rules on curves that do move: a real rise and fall passes each of them
+    moving = [
+        _hand_run(4, 1, 0, _bump(5000.0, 5600.0, 5300.0)),
+        _hand_run(4, 5, 0, _bump(5000.0, 5400.0, 5400.0, at=19)),
+        _hand_run(4, 20, 0, _bump(5000.0, 5100.0, 5100.0, at=19)),
+        _hand_run(4, 5, 4, _bump(5000.0, 5200.0, 4800.0)),
+    ]
+    verdicts = {f.key: f.verdict for f in findings(moving, alpha=1.0)}
+    assert verdicts["k1_peaks"] == "reproduces"
+    assert verdicts["k20_least"] == "reproduces"
+    assert verdicts["n4_collapses"] == "reproduces"

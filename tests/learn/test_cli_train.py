@@ -123,3 +123,54 @@ def test_train__ctrl_c_leaves_a_resumable_checkpoint(tmp_path: Path) -> None:
     cfg = load_config(out)
     done = int(load_checkpoint(out / "checkpoint.npz", abstract_states(cfg)).episode[0])
     assert done >= 2 and done % 2 == 0
+
+
+def test_train__tensorboard_itself_reads_the_event_files(tmp_path: Path) -> None:
+    """The event files of ``fleetbid train`` as TensorBoard reads them: its EventAccumulator
+    finds every tag once per episode trained (learning from the first episode on, so the losses
+    too), and ``tensorboard`` (what ``train`` tells users to run) is installed and lists them."""
+    import csv
+    import subprocess
+    import sys
+
+    from tensorboard.backend.event_processing import event_accumulator as ea
+
+    from fleetbid.contracts.runs import EPISODE_METRICS
+
+    out = tmp_path / "run"
+    argv = ["train", *TINY, "--seeds", "0,1", "--out", str(out), "--device", "cpu"]
+    argv += ["--set", "learning_starts=4", "--set", "batch_size=4", "--set", "val_episodes=0"]
+    assert main(argv) == 0
+    tags = {f"charts/{m}" for m in EPISODE_METRICS} | {
+        "charts/epsilon",
+        "charts/wall_time_s",
+        "charts/env_steps",
+        "charts/transitions",
+        "losses/td_loss",
+        "losses/q_values",
+    }
+    for seed in (0, 1):
+        folder = out / f"seed_{seed}"
+        assert len(list(folder.glob("events.out.tfevents.*"))) == 1
+        acc = ea.EventAccumulator(str(folder), size_guidance={ea.SCALARS: 0})
+        acc.Reload()
+        assert set(acc.Tags()[ea.SCALARS]) == tags
+        for tag in tags:
+            assert [e.step for e in acc.Scalars(tag)] == [0, 1, 2, 3], tag
+        with (folder / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        for tag, column in (("charts/epsilon", "epsilon"), ("losses/td_loss", "loss")):
+            got = [e.value for e in acc.Scalars(tag)]
+            assert got == pytest.approx([float(r[column]) for r in rows], rel=1e-6), tag
+        completed = [e.value for e in acc.Scalars("charts/completed")]
+        assert completed == [float(r["completed"]) for r in rows]
+    viewer = Path(sys.executable).with_name("tensorboard")
+    assert viewer.is_file(), "tensorboard (the viewer) is not installed with fleetbid[learn]"
+    shown = subprocess.run(
+        [str(viewer), "--inspect", "--logdir", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert shown.returncode == 0, shown.stderr
+    assert "charts/reward" in shown.stdout and "losses/q_values" in shown.stdout

@@ -35,6 +35,19 @@ def test_run_folder__metrics_file_of_a_train_folder_is_its_first_seeds(tmp_path:
     assert runs.metrics_file(tmp_path) == tmp_path / runs.METRICS_CSV
 
 
+def test_run_folder__seed_folders_in_seed_order_not_name_order(tmp_path: Path) -> None:
+    for seed in (10, 2, 1):
+        (tmp_path / f"seed_{seed}").mkdir()
+        runs.write_csv(tmp_path / f"seed_{seed}" / runs.METRICS_CSV, ["episode"], [[seed]])
+    assert [p.parent.name for p in runs.seed_metrics_files(tmp_path)] == [
+        "seed_1",
+        "seed_2",
+        "seed_10",
+    ]
+    (tmp_path / "seed_1" / runs.METRICS_CSV).unlink()
+    assert runs.metrics_file(tmp_path) == tmp_path / "seed_2" / runs.METRICS_CSV  # the lowest
+
+
 def test_run_folder__sweep_file_errors_name_the_problem(tmp_path: Path) -> None:
     assert runs.read_sweep(tmp_path) is None
     for text, problem in (("{", "unreadable"), ("[]", "not_sweep"), ('{"version": 1}', "version")):

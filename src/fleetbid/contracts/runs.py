@@ -117,15 +117,24 @@ def seed_dir(run: Path, seed: int) -> Path:
     return run / f"seed_{seed}"
 
 
+def _seed_order(path: Path) -> tuple[int, int, str]:
+    """Seed folders by seed number (``seed_2`` before ``seed_10``), any other name after."""
+    name = path.parent.name
+    try:
+        return (0, int(name.removeprefix("seed_")), name)
+    except ValueError:
+        return (1, 0, name)
+
+
 def seed_metrics_files(run: Path) -> list[Path]:
-    """Every ``seed_*/metrics.csv`` of the run folder ``run``, sorted by path."""
-    return sorted(run.glob(f"seed_*/{METRICS_CSV}"))
+    """Every ``seed_*/metrics.csv`` of the run folder ``run``, by seed number."""
+    return sorted(run.glob(f"seed_*/{METRICS_CSV}"), key=_seed_order)
 
 
 def metrics_file(run: Path) -> Path:
     """The metrics of a run folder: its own ``metrics.csv`` where it has one (a hand-made run),
-    else that of its first seed folder (``fleetbid train`` writes ``seed_S/metrics.csv``); the
-    own path (absent) when there is neither."""
+    else that of its lowest seed (``fleetbid train`` writes ``seed_S/metrics.csv``, one per
+    seed); the own path (absent) when there is neither."""
     own = run / METRICS_CSV
     if own.is_file():
         return own

@@ -23,9 +23,24 @@ class Finding:
     numbers: list[str]
 
 
-def _curve(run: RunData, alpha: float) -> FloatArray:
-    """The seed-mean of the per-seed reward EMAs (the curve the figures draw)."""
-    return seed_band(smoothed(run, "reward", alpha))[0]
+#: A gain (or a loss) counts only beyond this share of the initial value's magnitude, and beyond
+#: the 95% half width over seeds where there are two or more: a flat curve neither improves
+#: nor collapses.
+GAIN_MARGIN = 0.01
+#: Two Table 11 increases differ only when they lie this many percentage points apart.
+INCREASE_MARGIN_PCT = 100.0 * GAIN_MARGIN
+_MARGIN_RULE = "1% of |initial| and the 95% seed half width"
+
+
+def _curve(run: RunData, alpha: float) -> tuple[FloatArray, FloatArray]:
+    """The seed-mean of the per-seed reward EMAs (the curve the figures draw) and its 95% half
+    width (NaN with one seed)."""
+    return seed_band(smoothed(run, "reward", alpha))
+
+
+def _margin(init: float, half: float) -> float:
+    """How far a value must lie from ``init`` to differ from it beyond noise (see GAIN_MARGIN)."""
+    return max(GAIN_MARGIN * abs(init), half if np.isfinite(half) else 0.0)
 
 
 def _count_verdict(hits: int, total: int) -> str:
@@ -76,21 +91,24 @@ def findings(runs: Sequence[RunData], alpha: float) -> list[Finding]:
     hits, nums = 0, []
     k1 = pick(lookahead=1, queue=0)
     for r in sorted(k1, key=lambda r: (r.tasks, r.agents)):
-        c = _curve(r, alpha)
+        c, half = _curve(r, alpha)
         i = int(np.nanargmax(c))
         init, peak, fin = float(c[0]), float(c[i]), float(c[-1])
-        ok = i < 0.9 * (c.size - 1) and peak > init and (peak - fin) >= 0.25 * (peak - init)
+        gain, margin = peak - init, _margin(init, float(half[i]))
+        ok = i < 0.9 * (c.size - 1) and gain > margin and (peak - fin) >= 0.25 * gain
         hits += ok
         nums.append(
             f"{r.agents}A{r.tasks}T_K1_N0: initial {num(init)}, peak {num(peak)} at episode "
-            f"{int(r.episodes[i])} of {c.size}, final {num(fin)}" + (" ✓" if ok else "")
+            f"{int(r.episodes[i])} of {c.size}, final {num(fin)}, gain {num(gain)} "
+            f"(margin {num(margin)})" + (" ✓" if ok else "")
         )
     out.append(
         Finding(
             "k1_peaks",
             "K1 improves fastest, peaks and then deteriorates",
-            "the seed-mean EMA peaks before the last 10% of episodes and the final value has "
-            "lost at least a quarter of the gain (peak − initial)",
+            "the seed-mean EMA peaks before the last 10% of episodes, the gain (peak − initial) "
+            f"exceeds the larger of {_MARGIN_RULE} at the peak, and the final value has lost "
+            "at least a quarter of that gain",
             _count_verdict(hits, len(k1)),
             nums,
         )
@@ -106,15 +124,31 @@ def findings(runs: Sequence[RunData], alpha: float) -> list[Finding]:
         least = min(ps, key=lambda k: ps[k].increase_pct)
         most = max(ps, key=lambda k: ps[k].final)
         extremes.setdefault(m, []).append((a, least, most))
+        # the least growth only where it lies clearly below every other K's (not a tie of flat
+        # curves), and only where some K grows beyond noise at all
+        distinct = (
+            all(
+                ps[k].increase_pct - ps[least].increase_pct > INCREASE_MARGIN_PCT
+                for k in ps
+                if k != least
+            )
+            and max(ps[k].increase_pct for k in ps) > INCREASE_MARGIN_PCT
+        )
         if 20 in ps:
             total += 1
-            hits += least == 20
-        nums.append(f"{a}A{m}T_N0 increase: {fmt(ps, 'K', 'increase')} (least: K{least})")
+            hits += least == 20 and distinct
+        nums.append(
+            f"{a}A{m}T_N0 increase: {fmt(ps, 'K', 'increase')} (least: K{least}"
+            + ("" if distinct else ", within the margin")
+            + ")"
+        )
     out.append(
         Finding(
             "k20_least",
             "K20 shows the smallest growth of the reward",
-            "K20 has the smallest Table 11 increase among the K of each {A}A{M}T_N0",
+            "K20 has the smallest Table 11 increase among the K of each {A}A{M}T_N0, more than "
+            f"{INCREASE_MARGIN_PCT:g} percentage point below every other K's, and some K "
+            f"increases by more than {INCREASE_MARGIN_PCT:g}%",
             _count_verdict(hits, total),
             nums,
         )
@@ -130,9 +164,12 @@ def findings(runs: Sequence[RunData], alpha: float) -> list[Finding]:
             nums.append(f"{a}A{m}T_K5 final reward: {fmt(ps, 'N')}")
         for r in rs:
             if r.queue == 4:
-                c = _curve(r, alpha)
+                c, half = _curve(r, alpha)
                 i = int(np.nanargmax(c))
-                ok = float(c[i]) > float(c[0]) and float(c[-1]) < float(c[0])
+                init = float(c[0])
+                ok = float(c[i]) - init > _margin(init, float(half[i])) and init - float(
+                    c[-1]
+                ) > _margin(init, float(half[-1]))
                 n4_total += 1
                 n4_hits += ok
                 n4_nums.append(
@@ -153,7 +190,8 @@ def findings(runs: Sequence[RunData], alpha: float) -> list[Finding]:
         Finding(
             "n4_collapses",
             "N4 rises, then collapses below its initial reward",
-            "the seed-mean EMA of {A}A{M}T_K5_N4 rises above its initial value and ends below it",
+            "the seed-mean EMA of {A}A{M}T_K5_N4 rises above its initial value and ends below "
+            f"it, each by more than the larger of {_MARGIN_RULE}",
             _count_verdict(n4_hits, n4_total),
             n4_nums,
         )

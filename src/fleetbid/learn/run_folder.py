@@ -23,7 +23,7 @@ from fleetbid.contracts.errors import ConfigError
 from fleetbid.contracts.runs import METRIC_COLUMNS as METRIC_COLUMNS  # re-exported
 from fleetbid.contracts.runs import TASK_COLUMNS as TASK_COLUMNS
 from fleetbid.learn.config import DQNConfig
-from fleetbid.learn.tensorboard import SummaryWriter
+from fleetbid.learn.tensorboard import ScalarWriter
 from fleetbid.learn.trainer import EpisodeOut, TrainState, index
 from fleetbid.sim import env
 from fleetbid.sim.metrics import METRICS
@@ -102,7 +102,7 @@ class RunLogs:
 
     def __init__(self, out: Path, seeds: Sequence[int], keep_before: int | None) -> None:
         self.dirs = [runs.seed_dir(out, s) for s in seeds]
-        self.writers: list[SummaryWriter] = []
+        self.writers: list[ScalarWriter] = []
         self.metrics: list[Any] = []
         self.tasks: list[Any] = []
         self._files: list[Any] = []
@@ -122,7 +122,7 @@ class RunLogs:
                 w.writerows(kept)
                 self._files.append(f)
                 (self.metrics if name == runs.METRICS_CSV else self.tasks).append(w)
-            self.writers.append(SummaryWriter(d))
+            self.writers.append(ScalarWriter(d))
 
     def write(
         self, seed_index: int, episode: int, row: dict[str, float], tasks: list[list[int]]

@@ -1,8 +1,8 @@
 """Training runs under ``fleetbid serve --runs DIR``: each a folder written by
-``fleetbid train --out`` with ``metrics.csv`` (one row per episode), ``config.json`` and the
-exported policy (``policy.json`` + ``policy.npz``); the folder's format is
-:mod:`fleetbid.contracts.runs`. A run without its own ``metrics.csv`` shows that of its first
-seed folder (``fleetbid train`` writes ``seed_S/metrics.csv``).
+``fleetbid train --out`` with ``seed_S/metrics.csv`` (one row per episode, one file per seed),
+``config.json`` and the exported policy (``policy.json`` + ``policy.npz``); the folder's format
+is :mod:`fleetbid.contracts.runs`. A run shows its own ``metrics.csv`` where it has one (a
+hand-made run), else that of its lowest seed (:func:`fleetbid.contracts.runs.metrics_file`).
 
 The CSV is read generically by column name: any numeric column becomes a curve, missing
 columns and unparsable cells (``""``, ``nan``) are tolerated.

@@ -34,7 +34,11 @@ function drawCurves() {
   for (const k of Object.keys(m)) {
     if (k !== "episode" && !keys.some(([p]) => p === k)) keys.push([k, k]);
   }
-  $("curves-run").textContent = `Run ${c.summary.name}: ${c.summary.episodes} episodes; ` +
+  // a run of several seeds (fleetbid train --seeds) shows its lowest seed's seed_S/metrics.csv
+  const seeds = (Array.isArray(c.summary.config.seeds) ? c.summary.config.seeds : [])
+    .filter(Number.isInteger).sort((a, b) => a - b);
+  const seedNote = seeds.length > 1 ? `; seed ${seeds[0]} of seeds ${seeds.join(", ")}` : "";
+  $("curves-run").textContent = `Run ${c.summary.name}: ${c.summary.episodes} episodes${seedNote}; ` +
     `columns ${c.summary.columns.join(", ")}`;
   $("curves").innerHTML = keys.map(([k, label]) => `
     <figure><figcaption id="t-${esc(k)}">${esc(label)}</figcaption>
