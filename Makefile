@@ -20,7 +20,8 @@ install: $(STAMP)
 
 ## The main job on embedded defaults: train the improved DQN bidder briefly on 4A20T_K5_N0
 ## (100 batches of 16 episodes, training seed 0), then evaluate it side by side with the
-## classical dispatchers on held-out episodes (seed 1000) and draw its learning curves.
+## classical dispatchers on held-out episodes (seed 1000) and draw its learning curves; at the end
+## it prints where the figures, the JSON and the dashboard are (times: README, "Set-up").
 run: $(STAMP)
 	$(VENV)/bin/fleetbid train --preset fleetbid --agents 4 --tasks 20 --lookahead 5 --queue 0 \
 		--episodes 100 --seed 0 --out $(OUT)/dqn_4A20T_K5_N0 --plot $(OUT)/learning_4A20T_K5_N0.png
@@ -28,6 +29,14 @@ run: $(STAMP)
 		--dispatcher dqn,hungarian,greedy,fifo,auction,random \
 		--agents 4 --tasks 20 --lookahead 5 --queue 0 --episodes 100 --seed 1000 \
 		--bound-episodes 10 --plot $(OUT)/compare_4A20T_K5_N0.png --save $(OUT)/compare_4A20T_K5_N0.json
+	@echo ""
+	@echo "make run: done. What to look at:"
+	@echo "  learning curves   $(OUT)/learning_4A20T_K5_N0.png"
+	@echo "  comparison        $(OUT)/compare_4A20T_K5_N0.png (figure), $(OUT)/compare_4A20T_K5_N0.json (SPEC 8 JSON)"
+	@echo "  trained run       $(OUT)/dqn_4A20T_K5_N0/ (policy.json, metrics.csv, summary.json)"
+	@echo "  dashboard         $(VENV)/bin/fleetbid demo --robots 4 --runs $(OUT)   (live fleet + this run)"
+	@echo "                    or $(VENV)/bin/fleetbid serve --runs $(OUT)   (server only), then open"
+	@echo "                    http://127.0.0.1:8000/ (live map) and http://127.0.0.1:8000/training (runs)"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench

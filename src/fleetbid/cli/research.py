@@ -201,6 +201,10 @@ def evaluate(
         )
         ot.add_row("lower bound", fmt(lo["norm_distance"]), fmt(lo["travel"], digits=1), "", "")
         out.print(ot)
+    from fleetbid.experiments.report_tables import comparison_notes
+
+    notes = comparison_notes(offline=offline is not None, dqn="dqn" in names)
+    out.print("\n".join(f"note: {n}" for n in notes), highlight=False)
     if plot is not None:
         out.print(f"figure: {plot}")
     if save is not None:

@@ -185,6 +185,12 @@ def train(**options: Any) -> None:
         table.add_row(str(v["seed"]), *[fmt(v[k]) for k, _ in TABLE_METRICS])
     out.print(table)
     out.print(
+        "note: greedy validation = each seed's final network without exploration (ε = 0) on "
+        f"{cfg.val_episodes} episodes of seed {cfg.val_seed}, kept apart from training; the best "
+        "lead time picks the exported policy. delay < 0: done before the deadline (early).",
+        highlight=False,
+    )
+    out.print(
         f"{summary['env_steps']} environment steps in {summary['wall_s']:.1f} s "
         f"({summary['env_steps_per_s']:.0f} steps/s); policy of seed {summary['policy_seed']}: "
         f"{out_dir / runs.POLICY_JSON}; TensorBoard: tensorboard --logdir {out_dir}"

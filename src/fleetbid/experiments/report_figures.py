@@ -65,6 +65,7 @@ def metrics_figure(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     presets = len({r.preset for r in runs})
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
@@ -75,6 +76,7 @@ def metrics_figure(
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("episode")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # episodes are whole numbers
     axes.flat[-1].legend(loc="best", fontsize=8)
     fig.suptitle(f"{title}\n({_band_note(runs, alpha)})", fontsize=11)
     fig.tight_layout()
@@ -90,6 +92,7 @@ def agents_figure(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     agents = sorted({r.agents for r in runs})
     ks = sorted({r.lookahead for r in runs})
@@ -101,6 +104,7 @@ def agents_figure(
             _draw(ax, run, "reward", alpha, _label(run, "K", presets), colors[run.lookahead])
         ax.set_title(f"{a} agents", fontsize=10)
         ax.set_xlabel("episode")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylabel("episode reward")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")

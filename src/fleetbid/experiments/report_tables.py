@@ -158,6 +158,29 @@ def _csv_cell(v: Any) -> Any:
 # ----------------------------------------------------------------------------- comparison
 
 
+#: Notes printed under the comparison tables (``fleetbid report``'s Markdown and ``fleetbid
+#: evaluate``'s table): what a reader asks on first sight of the numbers. Keys: when each shows.
+COMPARISON_NOTES = {
+    "delay": "delay = completion step − deadline, averaged over completed tasks: negative means "
+    "early (done before the deadline on average); late rate counts the tasks with delay > 0. "
+    "lead time = completion step − creation step; norm. dist. = travelled / loaded distance "
+    "(1 = no empty travel).",
+    "offline": "The offline solver has the best lead time because it has full information: it "
+    "knows every task (creation step, start, end, deadline) in advance and plans the whole "
+    "episode at once, which no online dispatcher can; it is a reference, not a rival, solved on "
+    "the first B episodes only (--bound-episodes), with the dispatchers on those same episodes.",
+    "dqn": "dqn: the policy of the training seed with the best greedy validation lead time — "
+    "greedy = no exploration (ε = 0), validation = episodes of val_seed, kept apart from the "
+    "training seeds and from this held-out seed.",
+}
+
+
+def comparison_notes(*, offline: bool, dqn: bool) -> list[str]:
+    """The notes that apply to a table with (or without) an offline reference and a dqn row."""
+    shown = {"delay": True, "offline": offline, "dqn": dqn}
+    return [text for key, text in COMPARISON_NOTES.items() if shown[key]]
+
+
 COMPARE_COLUMNS = (
     "run",
     "dispatcher",
@@ -292,4 +315,10 @@ def comparison_markdown(rows: Sequence[dict[str, Any]], seed: int) -> str:
             cells += [_cell(r, m) for m, _ in COMPARE_METRICS]
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
+    names = [str(r["dispatcher"]) for r in rows]
+    notes = comparison_notes(
+        offline=any(n.startswith("offline") for n in names),
+        dqn=any(n.startswith("dqn") for n in names),
+    )
+    out += ["Notes:", "", *(f"- {n}" for n in notes), ""]
     return "\n".join(out)

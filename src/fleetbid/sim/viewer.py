@@ -10,7 +10,11 @@ A frame shows the state between two steps, i.e. what the coming dispatch round s
 - task start cells as circles and end cells as crosses, by status: queued (grey, in the global
   queue), assigned (orange, held by a robot and not yet picked up) and carried (red end cross,
   picked up); completed tasks are not drawn;
-- the clock ``t`` against ``max_steps``, the global queue length, completed tasks, K and N.
+- the clock ``t`` against ``max_steps``, the global queue length, completed tasks, K and N;
+- the dispatcher's name at the top right, in its colour (when the viewer is given one).
+
+Colours come from :mod:`fleetbid.contracts.palette`, the palette the comparison figure and
+the dashboard use too (ability, task status and dispatcher colours).
 
 :class:`FleetViewer` keeps one figure and updates its artists frame after frame;
 :func:`render_episode` runs a classical dispatcher and writes an animated GIF and a PNG.
@@ -31,16 +35,21 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 from PIL import Image
 
+from fleetbid.contracts.palette import (
+    ABILITY_COLORS,
+    DISPATCHER_COLORS,
+    TASK_COLORS,
+    dispatcher_color,
+)
 from fleetbid.core.dispatchers import get_dispatcher
 from fleetbid.sim.generator import scenario_config
 from fleetbid.sim.metrics import reference_metrics
 from fleetbid.sim.reference import ReferenceSim
 from fleetbid.sim.types import Instance
 
-ABILITY_COLORS = ("tab:blue", "tab:green", "tab:purple")
-QUEUED_COLOR = "0.6"
-ASSIGNED_COLOR = "tab:orange"
-CARRIED_COLOR = "tab:red"
+QUEUED_COLOR = TASK_COLORS["queued"]
+ASSIGNED_COLOR = TASK_COLORS["assigned"]
+CARRIED_COLOR = TASK_COLORS["picked_up"]
 FRAME_PX = 500
 DPI = 100
 GIF_COLORS = 64
@@ -54,6 +63,7 @@ KEY_COLORS = (
     ASSIGNED_COLOR,
     CARRIED_COLOR,
     *ABILITY_COLORS,
+    *DISPATCHER_COLORS.values(),
 )
 RANDOM_STREAM = 3  # rng stream of the random dispatcher: default_rng([seed, episode, 3])
 
@@ -72,10 +82,13 @@ def _leg(a: tuple[float, float], b: tuple[float, float]) -> list[tuple[float, fl
 class FleetViewer:
     """One reusable Agg figure for episodes on a ``W × H`` grid with ``A`` robots.
 
-    ``draw(sim)`` returns the frame as a ``(size_px, size_px, 3)`` uint8 array.
+    ``draw(sim)`` returns the frame as a ``(size_px, size_px, 3)`` uint8 array; ``dispatcher``
+    (a name) is written at the top right in its palette colour.
     """
 
-    def __init__(self, inst: Instance, size_px: int = FRAME_PX) -> None:
+    def __init__(
+        self, inst: Instance, size_px: int = FRAME_PX, dispatcher: str | None = None
+    ) -> None:
         self.width, self.height = inst.grid
         self.num_agents = inst.num_agents
         self.size_px = size_px
@@ -151,6 +164,17 @@ class FleetViewer:
             for _ in range(self.num_agents)
         ]
         self.title = ax.set_title("", fontsize=9, loc="left")
+        if dispatcher is not None:
+            self.fig.text(
+                0.97,
+                0.985,
+                f"\u25a0 {dispatcher}",
+                ha="right",
+                va="top",
+                fontsize=9,
+                fontweight="bold",
+                color=dispatcher_color(dispatcher),
+            )
 
         def proxy(marker: str, color: str, label: str, size: float = 7.0) -> Line2D:
             return Line2D([], [], ls="", marker=marker, ms=size, mfc=color, mec="0.2", label=label)
@@ -352,7 +376,7 @@ def render_episode(
     count = min(steps + 1, max_frames)
     keep = set(np.linspace(0, steps, count).round().astype(int).tolist())
 
-    viewer = FleetViewer(inst, size_px=size_px)
+    viewer = FleetViewer(inst, size_px=size_px, dispatcher=dispatcher_name)
     replay = ReferenceSim(inst, lookahead, queue, horizon)
     frames = [viewer.draw(replay)] if 0 in keep else []
     for s, b in enumerate(bids, start=1):

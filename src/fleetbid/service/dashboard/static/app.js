@@ -1,6 +1,6 @@
 // The live fleet view: map, queues, auction rounds, KPIs and the operator's controls.
 // State arrives as server-sent events (GET /api/events); every control is a REST call.
-import { api, announce, esc } from "./common.js";
+import { api, announce, dispatcherSwatch, esc, loadPalette } from "./common.js";
 import { el, fmt, lineChart } from "./charts.js";
 
 const $ = (id) => document.getElementById(id);
@@ -265,7 +265,7 @@ function drawRounds(snap) {
       }).join("")}</tr>`).join("");
     const win = m.winners.map((w) => `<td>${w ? esc(w) : "—"}</td>`).join("");
     return `<div class="scroll round" data-round="${m.id}"><table>
-      <caption>Round ${m.id} · t ${m.t} · ${esc(m.dispatcher)} · ${m.bidding === "server" ? "server bids" : "on-board bids"}</caption>
+      <caption>Round ${m.id} · t ${m.t} · ${dispatcherSwatch(m.dispatcher)}${esc(m.dispatcher)} · ${m.bidding === "server" ? "server bids" : "on-board bids"}</caption>
       <thead><tr><th scope="col">robot \\ task</th>${head}</tr></thead>
       <tbody>${body || `<tr><td colspan="${m.tasks.length + 1}" class="empty">no bids</td></tr>`}</tbody>
       <tfoot><tr><th scope="row">winner</th>${win}</tr></tfoot></table></div>`;
@@ -335,9 +335,10 @@ function drawControls(a) {
   }
   const k = $("lookahead");
   if (document.activeElement !== k) k.value = a.lookahead;
-  $("auctioneer").textContent =
+  const rule = `${dispatcherSwatch(a.dispatcher)}${esc(a.dispatcher)}`;
+  $("auctioneer").innerHTML =
     `${a.paused ? "Paused" : "Dispatching"} · K ${a.lookahead} · N ${a.queue} · ` +
-    `bids: ${a.bidding === "server" ? `server (${a.dispatcher})` : `on board (server rule ${a.dispatcher})`} · ` +
+    `bids: ${a.bidding === "server" ? `server (${rule})` : `on board (server rule ${rule})`} · ` +
     `${a.rounds} rounds`;
 }
 
@@ -446,6 +447,7 @@ function connect() {
 }
 
 async function main() {
+  await loadPalette(); // colours first: the map and the rounds draw with them
   view.map = await api("GET", "/map");
   drawGrid();
   setupCharts();

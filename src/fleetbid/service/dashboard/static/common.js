@@ -78,3 +78,32 @@ export function esc(s) {
 }
 
 export const ABILITY_NAMES = ["ability 0", "ability 1", "ability 2"];
+
+// The one palette of fleetbid (fleetbid/contracts/palette.py), served as
+// /dashboard/palette.json so no colour is written twice: ability and task-status colours become
+// the CSS variables --ab0… and --queued…, dispatcher colours --d-<name>.
+export const palette = { dispatchers: {}, abilities: [], tasks: {}, other: "#56b4e9" };
+
+export async function loadPalette() {
+  const resp = await fetch("/dashboard/palette.json");
+  if (!resp.ok) return palette;
+  Object.assign(palette, await resp.json());
+  const root = document.documentElement.style;
+  palette.abilities.forEach((c, i) => root.setProperty(`--ab${i}`, c));
+  for (const [k, c] of Object.entries(palette.tasks)) root.setProperty(`--${k}`, c);
+  for (const [k, c] of Object.entries(palette.dispatchers)) root.setProperty(`--d-${k}`, c);
+  return palette;
+}
+
+// dispatcher_color of palette.py: dqn / policy:<run> are dqn, offline… is offline.
+export function dispatcherColor(name) {
+  const base = String(name).trim().toLowerCase();
+  if (base.startsWith("dqn") || base.startsWith("policy:")) return palette.dispatchers.dqn || palette.other;
+  if (base.startsWith("offline")) return palette.dispatchers.offline || palette.other;
+  return palette.dispatchers[base] || palette.other;
+}
+
+// A small square in the dispatcher's colour, before its name.
+export function dispatcherSwatch(name) {
+  return `<span class="sw dsw" style="background:${esc(dispatcherColor(name))}" aria-hidden="true"></span>`;
+}
