@@ -19,12 +19,12 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 ## The main job on embedded defaults: train the improved DQN bidder briefly on 4A20T_K5_N0
-## (100 batches of 16 episodes, training seed 0), then evaluate it side by side with the
+## (40 batches of 16 episodes, training seed 0), then evaluate it side by side with the
 ## classical dispatchers on held-out episodes (seed 1000) and draw its learning curves; at the end
 ## it prints where the figures, the JSON and the dashboard are (times: README, "Set-up").
 run: $(STAMP)
 	$(VENV)/bin/fleetbid train --preset fleetbid --agents 4 --tasks 20 --lookahead 5 --queue 0 \
-		--episodes 100 --seed 0 --out $(OUT)/dqn_4A20T_K5_N0 --plot $(OUT)/learning_4A20T_K5_N0.png
+		--episodes 40 --seed 0 --out $(OUT)/dqn_4A20T_K5_N0 --plot $(OUT)/learning_4A20T_K5_N0.png
 	$(VENV)/bin/fleetbid evaluate --policy $(OUT)/dqn_4A20T_K5_N0 \
 		--dispatcher dqn,hungarian,greedy,fifo,auction,random \
 		--agents 4 --tasks 20 --lookahead 5 --queue 0 --episodes 100 --seed 1000 \

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from fleetbid.contracts.palette import series_color
 from fleetbid.experiments.report_data import RunData, seed_band, smoothed
 from fleetbid.experiments.report_tables import progress
 
@@ -21,14 +22,17 @@ FIGURE_METRICS = (
     ("reward", "episode reward"),
 )
 FORMATS = ("png", "svg")
+LINESTYLES = ("-", "--", ":", "-.")  # one per preset when a figure shows several
 
 
-def _draw(ax: Any, run: RunData, metric: str, alpha: float, label: str, color: Any) -> None:
+def _draw(
+    ax: Any, run: RunData, metric: str, alpha: float, label: str, color: Any, ls: str = "-"
+) -> None:
     raw, _ = seed_band(run.values[metric])
     mean, half = seed_band(smoothed(run, metric, alpha))
     x = run.episodes
-    ax.plot(x, raw, color=color, alpha=0.18, linewidth=0.6)
-    ax.plot(x, mean, color=color, linewidth=1.5, label=label)
+    ax.plot(x, raw, color=color, alpha=0.18, linewidth=0.6, ls=ls)
+    ax.plot(x, mean, color=color, linewidth=1.5, label=label, ls=ls)
     if np.any(np.isfinite(half)):
         ax.fill_between(x, mean - half, mean + half, color=color, alpha=0.2, linewidth=0)
 
@@ -52,9 +56,12 @@ def _band_note(runs: Sequence[RunData], alpha: float) -> str:
     return f"EMA α = {alpha:g}, raw faint, {n} seed(s), {band}"
 
 
+def _value(run: RunData, key: str) -> int:
+    return {"K": run.lookahead, "N": run.queue, "A": run.agents}[key]
+
+
 def _label(run: RunData, key: str, presets: int) -> str:
-    value = {"K": run.lookahead, "N": run.queue, "A": run.agents}[key]
-    return f"{key}{value}" + (f" ({run.preset})" if presets > 1 else "")
+    return f"{key}{_value(run, key)}" + (f" ({run.preset})" if presets > 1 else "")
 
 
 def metrics_figure(
@@ -68,10 +75,14 @@ def metrics_figure(
     from matplotlib.ticker import MaxNLocator
 
     presets = len({r.preset for r in runs})
+    styles = {
+        p: LINESTYLES[i % len(LINESTYLES)] for i, p in enumerate(sorted({r.preset for r in runs}))
+    }
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for ax, (metric, label) in zip(axes.flat, FIGURE_METRICS, strict=True):
-        for i, run in enumerate(runs):
-            _draw(ax, run, metric, alpha, _label(run, key, presets), plt.get_cmap("tab10")(i % 10))
+        for run in runs:
+            color = series_color(_value(run, key))  # by value: the same K in every figure
+            _draw(ax, run, metric, alpha, _label(run, key, presets), color, styles[run.preset])
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
@@ -96,7 +107,7 @@ def agents_figure(
 
     agents = sorted({r.agents for r in runs})
     ks = sorted({r.lookahead for r in runs})
-    colors = {k: plt.get_cmap("tab10")(i % 10) for i, k in enumerate(ks)}
+    colors = {k: series_color(k) for k in ks}
     presets = len({r.preset for r in runs})
     fig, axes = plt.subplots(1, len(agents) + 1, figsize=(4.2 * (len(agents) + 1), 4.0))
     for ax, a in zip(axes[:-1], agents, strict=True):
