@@ -8,10 +8,10 @@ The base commit is checked out with ``git worktree`` into a temporary folder and
 its own sources (``PYTHONPATH``) in this environment; this tree's own published
 ``bench/results/{sim,dispatch,service}.json`` are restored afterwards.
 
-Each run's own JSON is kept under ``bench/results/commits/``; the summary (per figure: the
+Each run's own JSON is kept under ``bench/results/NAME/``; the summary (per figure: the
 base and head medians over rounds, the per-round ratios and their median) goes to
-``bench/results/commits.json``. Throughputs are ratios above 1 when head is faster; latencies
-are ratios below 1 when head is faster.
+``bench/results/NAME.json`` (``--name``, default ``commits``). Throughputs are ratios above 1
+when head is faster; latencies are ratios below 1 when head is faster.
 
 Run: ``.venv/bin/python bench/bench_commits.py --base COMMIT [--rounds 2] [--quick]``
 """
@@ -91,7 +91,7 @@ def commit_of(tree: Path, ref: str = "HEAD") -> str:
 
 
 def measure(
-    benches: list[str], base_commit: str, rounds: int, quick: bool
+    benches: list[str], base_commit: str, rounds: int, quick: bool, name: str
 ) -> dict[str, dict[str, list[Figures]]]:
     """Run every benchmark on base and head, interleaved, ``rounds`` times."""
     tmp = Path(tempfile.mkdtemp(prefix="fleetbid-base-"))
@@ -103,7 +103,7 @@ def measure(
         capture_output=True,
     )
     trees = {"base": base_tree, "head": HERE}
-    # this tree's published results stay as they are: each run's JSON is kept under commits/
+    # this tree's published results stay as they are: each run's JSON is kept under NAME/
     published = {
         b: (RESULTS / f"{b}.json").read_bytes() for b in benches if (RESULTS / f"{b}.json").exists()
     }
@@ -113,7 +113,7 @@ def measure(
             order = ("base", "head") if rnd % 2 == 0 else ("head", "base")
             for bench in benches:
                 for label in order:
-                    keep = RESULTS / "commits" / f"{bench}_{label}_{rnd}.json"
+                    keep = RESULTS / name / f"{bench}_{label}_{rnd}.json"
                     print(f"round {rnd + 1}/{rounds}: {bench} on {label}", flush=True)
                     runs[bench][label].append(run_bench(trees[label], bench, quick, keep))
     finally:
@@ -126,13 +126,13 @@ def measure(
     return runs
 
 
-def kept_runs(benches: list[str]) -> dict[str, dict[str, list[Figures]]]:
-    """The figures of the runs kept under ``bench/results/commits/``, round by round."""
+def kept_runs(benches: list[str], name: str) -> dict[str, dict[str, list[Figures]]]:
+    """The figures of the runs kept under ``bench/results/NAME/``, round by round."""
     runs: dict[str, dict[str, list[Figures]]] = {b: {"base": [], "head": []} for b in benches}
     for bench in benches:
         for label in ("base", "head"):
             rnd = 0
-            while (path := RESULTS / "commits" / f"{bench}_{label}_{rnd}.json").exists():
+            while (path := RESULTS / name / f"{bench}_{label}_{rnd}.json").exists():
                 runs[bench][label].append(BENCHES[bench][1](json.loads(path.read_text())))
                 rnd += 1
         done = min(len(runs[bench]["base"]), len(runs[bench]["head"]))
@@ -147,9 +147,12 @@ def main() -> None:
     parser.add_argument("--benches", default="sim,dispatch,service", help="comma list")
     parser.add_argument("--quick", action="store_true", help="each benchmark's --quick")
     parser.add_argument(
+        "--name", default="commits", help="results: bench/results/NAME.json and NAME/ (kept runs)"
+    )
+    parser.add_argument(
         "--kept",
         action="store_true",
-        help="only summarise the runs kept under bench/results/commits/ (e.g. of a cut run)",
+        help="only summarise the runs kept under bench/results/NAME/ (e.g. of a cut run)",
     )
     args = parser.parse_args()
     benches = [b for b in args.benches.split(",") if b]
@@ -159,9 +162,9 @@ def main() -> None:
     base_commit = commit_of(HERE, args.base)
     head_commit = commit_of(HERE)
     if args.kept:
-        runs = kept_runs(benches)
+        runs = kept_runs(benches, args.name)
     else:
-        runs = measure(benches, base_commit, args.rounds, args.quick)
+        runs = measure(benches, base_commit, args.rounds, args.quick, args.name)
     rows = []
     for bench in benches:
         for key in runs[bench]["head"][0] if runs[bench]["head"] else {}:
@@ -180,7 +183,7 @@ def main() -> None:
                 }
             )
     path = write_result(
-        "commits",
+        args.name,
         {
             "definition": "ratio = head / base within one round; rounds alternate the order",
             "base": base_commit,
