@@ -4,13 +4,12 @@ static file of the dashboard repeats the table."""
 
 from __future__ import annotations
 
-import asyncio
 import re
 from types import SimpleNamespace
 
-import httpx
 import numpy as np
 from fastapi import FastAPI
+from fastapi.testclient import TestClient
 from matplotlib.colors import to_hex, to_rgb
 
 from fleetbid.contracts import palette
@@ -32,14 +31,10 @@ def served() -> dict[str, object]:
     app.include_router(pages.router)
     app.mount("/dashboard", pages.static_files(), name="dashboard")
 
-    async def get() -> tuple[httpx.Response, httpx.Response]:
-        transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://fleetbid") as client:
-            return await client.get("/dashboard/palette.json"), await client.get(
-                "/dashboard/common.js"
-            )
-
-    r, js = asyncio.run(get())
+    # a synchronous client (its own event loop in a worker thread): this thread may already run
+    # one, e.g. Playwright's after the browser tests
+    with TestClient(app) as client:
+        r, js = client.get("/dashboard/palette.json"), client.get("/dashboard/common.js")
     assert r.status_code == 200 and r.headers["content-type"] == "application/json"
     assert js.status_code == 200  # the static mount still serves the modules
     body: dict[str, object] = r.json()
