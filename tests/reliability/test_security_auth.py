@@ -31,6 +31,7 @@ EXPECTED: dict[tuple[str, str], str] = {
     ("GET", "/"): P,
     ("GET", "/training"): P,
     ("GET", "/api"): P,  # the API's index: no fleet data
+    ("GET", "/dashboard/palette.json"): P,  # the one palette the dashboard draws with
     ("POST", "/api/tasks"): OP,
     ("GET", "/api/tasks"): V,
     ("GET", "/api/tasks/{task_id}"): V,
