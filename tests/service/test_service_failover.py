@@ -80,7 +80,11 @@ def test_failover__killed_robot_tasks_are_requeued_and_completed_by_others(
 def test_restart__a_restarted_server_continues_where_it_stopped(
     sqlite_url: str, live_factory: Any, spawn_robot: Any
 ) -> None:
-    first = live_factory(sqlite_url, lookahead=3, queue=0, command_port=0)
+    # rest-1 is registered over REST and never sends a heartbeat: a heartbeat timeout longer than
+    # the test keeps it online on a loaded machine (at 1 s it went offline before the restart and
+    # k0 was re-queued); going offline is the first test's subject, not this one's.
+    quiet = {"heartbeat_timeout_s": 120.0}
+    first = live_factory(sqlite_url, lookahead=3, queue=0, command_port=0, **quiet)
     first.fleet.run.paused = True
     assert first.client.patch("/api/auctioneer", json={"queue": 2}).status_code == 200
     first.client.post("/api/robots", json={"id": "rest-1", "ability": 2})
@@ -90,7 +94,7 @@ def test_restart__a_restarted_server_continues_where_it_stopped(
     epoch = first.fleet.epoch
     first.stop()
 
-    second = live_factory(sqlite_url, lookahead=3, queue=0)
+    second = live_factory(sqlite_url, lookahead=3, queue=0, **quiet)
     assert second.fleet.epoch == epoch  # the clock goes on
     assert second.client.get("/api/auctioneer").json()["queue"] == 2  # N set at run time
     assert second.client.get("/api/tasks/k0").json()["status"] == "assigned"
