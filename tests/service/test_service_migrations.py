@@ -21,20 +21,24 @@ TABLES = [
     "api_token",
     "assignment",
     "auction_round",
+    "audit",
     "basket",
     "bid",
     "event",
     "part",
+    "service_lease",
     "service_state",
     "task",
 ]
+HEAD = "0003"
+NEW_IN_0003 = ("audit", "service_lease")
 
 
 def test_migrations__upgrade_matches_models_and_downgrade_empties(db_url: str) -> None:
     engine = make_engine(db_url)
     try:
         upgrade(engine)
-        assert current_revision(engine) == "0002"
+        assert current_revision(engine) == HEAD
         assert table_names(engine) == TABLES
         with engine.connect() as conn:
             diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
@@ -56,11 +60,47 @@ def test_migrations__0002_adds_and_drops_only_the_token_table(db_url: str) -> No
         assert "api_token" not in table_names(engine)
         with engine.begin() as conn:
             conn.execute(insert(ServiceState).values(key="epoch", value="1.5"))
-        upgrade(engine)
+        upgrade(engine, "0002")
         assert current_revision(engine) == "0002" and "api_token" in table_names(engine)
         downgrade(engine, "0001")
-        assert table_names(engine) == [t for t in TABLES if t != "api_token"]
+        assert table_names(engine) == [t for t in TABLES if t not in ("api_token", *NEW_IN_0003)]
         with engine.connect() as conn:
             assert conn.execute(select(ServiceState.value)).scalar() == "1.5"
+    finally:
+        engine.dispose()
+
+
+def test_migrations__0003_keeps_robots_and_tokens_and_marks_them_zmq(db_url: str) -> None:
+    """Robots registered before 0003 get the ZeroMQ transport, tokens no expiry; a downgrade
+    drops only what 0003 added."""
+    from sqlalchemy import text
+
+    engine = make_engine(db_url)
+    try:
+        upgrade(engine, "0002")
+        with engine.begin() as conn:
+            conn.execute(
+                text(
+                    "INSERT INTO amr (id, name, ability, x, y, battery, distance, status, bidder,"
+                    " paused, registered_at, last_seen) VALUES ('old-1', 'old-1', 1, 0, 0, 1, 0,"
+                    " 'idle', 'server', false, 1.0, 1.0)"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO api_token (name, role, hash, hint, created_at) VALUES"
+                    " ('ops', 'operator', 'h1', 'fb_x', 1.0)"
+                )
+            )
+        upgrade(engine)
+        assert current_revision(engine) == HEAD
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT transport FROM amr")).scalar() == "zmq"
+            assert conn.execute(text("SELECT expires_at FROM api_token")).first() == (None,)
+        downgrade(engine, "0002")
+        assert table_names(engine) == [t for t in TABLES if t not in NEW_IN_0003]
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT id FROM amr")).scalar() == "old-1"
+            assert conn.execute(text("SELECT name FROM api_token")).scalar() == "ops"
     finally:
         engine.dispose()

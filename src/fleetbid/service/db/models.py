@@ -35,6 +35,12 @@ OFFLINE = "offline"
 REMOVED = "removed"
 ROBOT_STATES = (IDLE, BUSY, PAUSED, OFFLINE, REMOVED)
 
+# Robot transports: the robot agent over ZeroMQ (and robots registered over REST), or a VDA 5050
+# vehicle over MQTT.
+ZMQ = "zmq"
+VDA5050 = "vda5050"
+TRANSPORTS = (ZMQ, VDA5050)
+
 
 class AMR(Base):
     """A robot of the fleet. ``seq`` (registration order) is its agent index for auction ties."""
@@ -54,6 +60,8 @@ class AMR(Base):
     paused: Mapped[bool] = mapped_column(Boolean)  # operator's request
     registered_at: Mapped[float] = mapped_column(Double)
     last_seen: Mapped[float] = mapped_column(Double)
+    # the transport that owns the id (TRANSPORTS): refused to the other; commands go by it
+    transport: Mapped[str] = mapped_column(String(16), default="zmq", server_default="zmq")
 
 
 class Basket(Base):
@@ -193,3 +201,31 @@ class ApiToken(Base):
     hint: Mapped[str] = mapped_column(String(16))  # the first characters, to tell tokens apart
     created_at: Mapped[float] = mapped_column(Double)
     revoked_at: Mapped[float | None] = mapped_column(Double)
+    expires_at: Mapped[float | None] = mapped_column(Double)  # None: no expiry
+
+
+class Audit(Base):
+    """The operators' audit log: who did what, when (every state-changing API request)."""
+
+    __tablename__ = "audit"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    at: Mapped[float] = mapped_column(Double, index=True)
+    actor: Mapped[str] = mapped_column(String(128))  # the token's name, or "anonymous"
+    role: Mapped[str] = mapped_column(String(16))
+    action: Mapped[str] = mapped_column(String(16))  # HTTP method
+    target: Mapped[str] = mapped_column(String(255))  # the path
+    status: Mapped[int] = mapped_column(Integer)  # HTTP status of the answer
+    detail: Mapped[str | None] = mapped_column(Text)  # JSON: query, body digest …
+
+
+class ServiceLease(Base):
+    """A named lease (``"dispatcher"``): one server instance dispatches on a database at a time."""
+
+    __tablename__ = "service_lease"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    holder: Mapped[str] = mapped_column(String(128))  # host:pid:uuid of the holder
+    acquired_at: Mapped[float] = mapped_column(Double)
+    renewed_at: Mapped[float] = mapped_column(Double)
+    expires_at: Mapped[float] = mapped_column(Double)
