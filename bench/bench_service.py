@@ -95,7 +95,9 @@ def round_latency(
     server = start(f"sqlite:///{tmp / 'bench.db'}", dispatcher=dispatcher, lookahead=20, **extra)
     rng = np.random.default_rng(seed)
     try:
-        with httpx.Client(base_url=server.url, timeout=60) as c:
+        # the header of the API's clients: body-less writes (round, cancel) pass the guard
+        headers = {"X-Fleetbid-Client": "bench"}
+        with httpx.Client(base_url=server.url, timeout=60, headers=headers) as c:
             for j in range(robots):
                 pos = rng.integers(0, 10, size=2).astype(float).tolist()
                 r = c.post("/api/robots", json={"id": f"r{j}", "ability": j % 3, "position": pos})

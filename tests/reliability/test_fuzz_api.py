@@ -20,6 +20,7 @@ from fleetbid.service.app import create_app
 from fleetbid.service.assembly import FleetService
 from fleetbid.service.settings import Settings
 from support.reliability import Live, dispatch_one, reset
+from support.servers import CLIENT_HEADER
 
 MAX_EXAMPLES = 25
 # an exception that ends a server thread (the auctioneer, the brokers) fails the test
@@ -68,7 +69,8 @@ def detail_names_problem(response: Any) -> str | None:
     suppress_health_check=list(HealthCheck),
 )
 def test_api_fuzz(case: Case, live_module: Live) -> None:
-    response = case.call(base_url=live_module.url, timeout=20)
+    # the header of the API's own clients, so body-less writes reach their routes
+    response = case.call(base_url=live_module.url, headers=CLIENT_HEADER, timeout=20)
     case.validate_response(response, checks=[not_a_server_error])
     if 400 <= response.status_code < 500:
         problem = detail_names_problem(response)

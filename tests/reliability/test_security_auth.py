@@ -61,6 +61,7 @@ EXPECTED: dict[tuple[str, str], str] = {
     ("POST", "/api/tokens"): A,
     ("GET", "/api/tokens"): A,
     ("DELETE", "/api/tokens/{token_id}"): A,
+    ("GET", "/api/audit"): A,  # the audit log: who did what (service/audit.py)
 }
 #: Not API routes: the OpenAPI schema and its viewers, and the dashboard's static files.
 OPEN = {"/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc", "/dashboard"}

@@ -31,7 +31,7 @@ from support.common import (
     wait_until,
 )
 from support.robots import write_policy
-from support.servers import FREE_BROKER_PORTS
+from support.servers import CLIENT_HEADER, FREE_BROKER_PORTS
 
 CHROMIUM = os.environ.get("FLEETBID_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
@@ -129,7 +129,7 @@ class Demo(DemoProcess):
 
     def __init__(self, folder: Path, *args: str) -> None:
         super().__init__(folder, *args)
-        self.http = httpx.Client(base_url=self.url, timeout=10)
+        self.http = httpx.Client(base_url=self.url, timeout=10, headers=CLIENT_HEADER)
 
     def get(self, path: str) -> Any:
         r = self.http.get(f"/api{path}")

@@ -51,6 +51,9 @@ def live_mqtt(tmp_path: Path) -> Iterator[Live]:
         f"sqlite:///{tmp_path / 'fleet.db'}",
         mqtt=MQTT,
         vda5050_interface=f"fuzz{uuid.uuid4().hex[:8]}",
+        # every fuzz payload must reach the parser: the per-sender throttle (tested on its own in
+        # tests/vda5050/test_vda5050_hardening.py) would drop most of them unread
+        vda5050_max_rate=0,
     )
     yield server
     server.stop()

@@ -33,6 +33,9 @@ FAST: dict[str, Any] = {
     "heartbeat_timeout_s": 1.0,
     "step_s": CELL_S,
 }
+#: the header a client of the API sends so that body-less state changes (pause, cancel, …)
+#: pass the server's cross-site guard (``fleetbid.service.http_guard``)
+CLIENT_HEADER: dict[str, str] = {"X-Fleetbid-Client": "fleetbid-tests"}
 FREE_PORTS: dict[str, Any] = {"port": 0, "command_port": 0, "task_port": 0, "bidding_port": 0}
 #: ``--command-port 0 --task-port 0 --bidding-port 0`` (from ``FREE_PORTS``; the HTTP port, which
 #: a test needs to know, is its own)
@@ -58,7 +61,7 @@ class Live:
         self.fleet = self.background.fleet
         self.thread = self.background.thread
         self.url = self.background.url
-        self.client = httpx.Client(base_url=self.url, timeout=20)
+        self.client = httpx.Client(base_url=self.url, timeout=20, headers=CLIENT_HEADER)
 
     @property
     def command(self) -> str:

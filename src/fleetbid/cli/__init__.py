@@ -20,7 +20,7 @@ import typer
 import typer.main
 from rich.markup import escape
 
-from fleetbid.cli import fleet, research, tokens, training
+from fleetbid.cli import fleet, keys, research, tokens, training
 from fleetbid.cli.common import command
 from fleetbid.cli.server_options import SERVER_OPTIONS
 from fleetbid.contracts.errors import ConfigError
@@ -48,6 +48,7 @@ command(app, fleet.DEMO_OPTIONS)(fleet.demo)
 app.command("vda5050-sim")(fleet.vda5050_sim)
 app.command()(fleet.loadtest)
 app.add_typer(tokens.token_app, name="token")
+app.add_typer(keys.keys_app, name="keys")
 
 
 def _polish(command: Any) -> None:

@@ -174,6 +174,21 @@ def robot(
             help="File holding the robot's token (else env FLEETBID_ROBOT_TOKEN); --auth tokens.",
         ),
     ] = None,
+    server_key: Annotated[
+        Path | None,
+        typer.Option(
+            "--server-key",
+            help="CURVE: the server's public key file (fleetbid keys generate): encrypted links "
+            "to that server only.",
+        ),
+    ] = None,
+    client_key: Annotated[
+        Path | None,
+        typer.Option(
+            "--client-key",
+            help="CURVE: this robot's secret key file (default: a fresh key pair at start).",
+        ),
+    ] = None,
 ) -> None:
     """Run one robot agent: Controller, Receiver, Bid Generator and Driver."""
     import os
@@ -190,6 +205,12 @@ def robot(
         if not token:
             raise ConfigError("--token-file", f"{token_file} is empty")
 
+    from fleetbid.contracts import curve
+
+    if client_key is not None and server_key is None:
+        raise ConfigError("--client-key", "needs --server-key (the server's public key)")
+    curve_server = None if server_key is None else curve.load_public(server_key, "--server-key")
+    curve_client = None if client_key is None else curve.load_secret(client_key, "--client-key")
     try:
         px, py = (float(v) for v in position.split(","))
     except ValueError:
@@ -209,6 +230,8 @@ def robot(
         heartbeat_s=heartbeat,
         seed=seed,
         token=token,
+        server_key=curve_server,
+        client_keys=curve_client,
     )
     from fleetbid.core.bidders import load_bidder
 

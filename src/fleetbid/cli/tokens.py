@@ -41,6 +41,13 @@ def token_create(
     robot_id: Annotated[
         str | None, typer.Option("--robot", help="The robot id of a robot token.")
     ] = None,
+    expires_in: Annotated[
+        str | None,
+        typer.Option(
+            "--expires-in",
+            help="Expire after this long: 30d, 12h, 15m or 90s (default: never, until revoked).",
+        ),
+    ] = None,
     db: DbUrl = None,
     config: ConfigFile = None,
 ) -> None:
@@ -49,15 +56,21 @@ def token_create(
 
     from sqlalchemy.orm import Session
 
-    from fleetbid.service.auth import create_token
+    from fleetbid.service.auth import create_token, iso, parse_duration
     from fleetbid.service.settings import secret
 
+    seconds = None
+    if expires_in is not None:
+        try:
+            seconds = parse_duration(expires_in)
+        except ValueError as exc:
+            raise ConfigError("--expires-in", str(exc)) from None
     settings, engine = _token_db(db, config)
     try:
         with Session(engine) as s:
             try:
                 row, token = create_token(
-                    s, role, name, robot_id, secret(settings.token_pepper), time.time()
+                    s, role, name, robot_id, secret(settings.token_pepper), time.time(), seconds
                 )
             except ValueError as exc:
                 field, _, msg = str(exc).partition(": ")
@@ -66,6 +79,7 @@ def token_create(
             err.print(
                 f"fleetbid token: created token {row.id} ({row.role}"
                 + (f" of robot {row.robot_id}" if row.robot_id else "")
+                + (f", expires {iso(row.expires_at)}" if row.expires_at is not None else "")
                 + "); it is shown only this once:",
                 highlight=False,
             )
@@ -76,17 +90,19 @@ def token_create(
 
 @token_app.command("list")
 def token_list(db: DbUrl = None, config: ConfigFile = None, as_json: JsonFlag = False) -> None:
-    """The tokens: id, name, role, robot, first characters, created, revoked."""
+    """The tokens: id, name, role, robot, first characters, created, revoked, expires."""
+    import time
     from datetime import UTC, datetime
 
     from sqlalchemy.orm import Session
 
-    from fleetbid.service.auth import list_tokens
+    from fleetbid.service.auth import is_expired, list_tokens
 
     def iso(ts: float | None) -> str | None:
         return None if ts is None else datetime.fromtimestamp(ts, tz=UTC).isoformat()
 
     _, engine = _token_db(db, config)
+    now = time.time()
     try:
         with Session(engine) as s:
             rows = [
@@ -98,6 +114,8 @@ def token_list(db: DbUrl = None, config: ConfigFile = None, as_json: JsonFlag = 
                     "hint": r.hint + "…",
                     "created": iso(r.created_at),
                     "revoked": iso(r.revoked_at),
+                    "expires": iso(r.expires_at),
+                    "expired": is_expired(r, now),
                 }
                 for r in list_tokens(s)
             ]
@@ -107,13 +125,15 @@ def token_list(db: DbUrl = None, config: ConfigFile = None, as_json: JsonFlag = 
         print_json({"tokens": rows})
         return
     table = Table(title="tokens")
-    for col in ("id", "name", "role", "robot", "hint", "created", "revoked"):
+    for col in ("id", "name", "role", "robot", "hint", "created", "revoked", "expires"):
         table.add_column(col)
     for r in rows:
+        expires = str(r["expires"] or "") + (" (expired)" if r["expired"] else "")
         table.add_row(
             *[str(r[c] or "") for c in ("id", "name", "role", "robot", "hint")],
             str(r["created"]),
             str(r["revoked"] or ""),
+            expires,
         )
     out.print(table)
 

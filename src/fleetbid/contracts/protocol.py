@@ -26,6 +26,7 @@ import json
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic_core import from_json
 
 VERSION = 1
 
@@ -34,9 +35,17 @@ VERSION = 1
 BACKOFF_MIN_S = 0.5
 BACKOFF_MAX_S = 10.0
 
+# The largest frame either side takes (ZeroMQ ``MAXMSGSIZE``): a bigger one makes ZeroMQ drop
+# the connection before the frame is read into memory (the peer reconnects). The server's
+# ``--zmq-max-message-bytes`` sets its own; this is the robot agent's and the server's default.
+MAX_MESSAGE_BYTES = 8 * 1024 * 1024
+
 Cell = tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]]
 Position = tuple[float, float]
-RobotId = Annotated[str, Field(min_length=1, max_length=64)]
+# No control character (C0, DEL, C1) nor line separator: a newline in an id would forge log
+# lines.
+ID_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029]+$"
+RobotId = Annotated[str, Field(min_length=1, max_length=64, pattern=ID_PATTERN)]
 TaskId = Annotated[str, Field(min_length=1, max_length=64)]
 Level = Annotated[int, Field(ge=0, le=10)]
 Ability = Annotated[int, Field(ge=0, le=2)]
@@ -229,8 +238,10 @@ class BadMessage(ValueError):
 
 def _parse(frame: bytes, adapter: TypeAdapter[Any]) -> Any:
     try:
-        data = json.loads(frame)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = from_json(frame)  # pydantic's parser (Rust): a junk flood costs little
+    except ValueError as exc:
+        if "recursion limit" in str(exc):
+            raise BadMessage("malformed", "JSON nested too deeply") from None
         raise BadMessage("malformed", f"not JSON ({exc})") from None
     except RecursionError:
         raise BadMessage("malformed", "JSON nested too deeply") from None
@@ -255,6 +266,20 @@ def parse_robot_message(frame: bytes) -> Register | Heartbeat | TaskUpdate | Der
 def parse_server_message(frame: bytes) -> Any:
     """Validate a frame the server sent; ``BadMessage`` says why it is dropped."""
     return _parse(frame, _server_adapter)
+
+
+def valid_id(text: str) -> bool:
+    """Is ``text`` a robot id the protocol takes: 1 to 64 characters, no control character?"""
+    return 0 < len(text) <= 64 and text.isprintable()
+
+
+def shown(value: object, limit: int = 80) -> str:
+    """An untrusted string (an identity, an id, an error detail) fit for a log line: escaped as
+    Python's ``repr`` does (a newline as ``\\n``, other control characters as ``\\xNN``) and
+    cut to ``limit`` characters, so that it cannot forge or flood log lines."""
+    text = value.decode(errors="backslashreplace") if isinstance(value, bytes) else str(value)
+    out = repr(text)
+    return out if len(out) <= limit else out[: limit - 4] + "…" + out[0]
 
 
 def encode(msg: BaseModel) -> bytes:

@@ -38,6 +38,7 @@ def _http(
     data = None if body is None else json.dumps(body).encode()
     req = urllib.request.Request(url, data=data, method=method)
     req.add_header("Content-Type", "application/json")
+    req.add_header("X-Fleetbid-Client", "fleetbid-demo")  # the server's cross-site guard
     if token:
         req.add_header("Authorization", f"Bearer {token}")
     with urllib.request.urlopen(req, timeout=10) as resp:
@@ -123,6 +124,11 @@ class Demo:
     def start_robots(self, command_endpoint: str, grid: tuple[int, int], cell_size: float) -> None:
         inst = generate(EnvConfig(width=grid[0], height=grid[1], num_agents=self.robots), self.seed)
         ctx = multiprocessing.get_context("spawn")
+        server_key = None
+        if self.settings.curve_secret_key is not None:  # CURVE links: the agents know the server
+            from fleetbid.contracts import curve
+
+            server_key = curve.load_public(self.settings.curve_secret_key, "--curve-secret-key")
         for j in range(self.robots):
             cfg = RobotConfig(
                 id=f"amr-{j + 1}",
@@ -136,6 +142,7 @@ class Demo:
                 parent_pid=os.getpid(),
                 log_level="WARNING",
                 token=self.robot_tokens.get(f"amr-{j + 1}"),
+                server_key=server_key,
             )
             proc = ctx.Process(target=run_robot, args=(cfg,), name=cfg.id, daemon=False)
             proc.start()

@@ -89,6 +89,7 @@ def run(cfg: LoadConfig, progress: Any = None, log: Any = None) -> dict[str, Any
     where it goes, once the server has answered; ``progress(phase, fleet, poster)`` each
     second."""
     headers = {"Authorization": f"Bearer {cfg.token}"} if cfg.token else {}
+    headers["X-Fleetbid-Client"] = "fleetbid-loadtest"  # the server's cross-site guard
     client = httpx.Client(base_url=cfg.url, timeout=30, headers=headers)
     try:
         try:

@@ -10,6 +10,11 @@ Task progress reports are resent until the server acknowledges them.
 It wires the Receiver (bids, on the Task and Bidding brokers) and the Driver (motion), and
 runs everything in one thread: ZeroMQ sockets are not thread-safe, and one loop keeps the
 order of events plain.
+
+With a server key (``--server-key``) every socket is a ZeroMQ CURVE client: the links are
+encrypted and only a server holding the matching secret key completes the handshake, so a
+robot never registers with an impostor (:mod:`fleetbid.contracts.curve`). Frames above
+``protocol.MAX_MESSAGE_BYTES`` drop the connection before they are read into memory.
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ from pathlib import Path
 
 import zmq
 
-from fleetbid.contracts import protocol
+from fleetbid.contracts import curve, protocol
 from fleetbid.contracts.errors import ConfigError
+from fleetbid.contracts.protocol import shown
 from fleetbid.core.bidders import load_bidder
 from fleetbid.robot.backend import MotionBackend, SimBackend
 from fleetbid.robot.driver import Driver
@@ -35,6 +41,7 @@ log = logging.getLogger("fleetbid.robot")
 
 BACKOFF_MIN_S = protocol.BACKOFF_MIN_S
 BACKOFF_MAX_S = protocol.BACKOFF_MAX_S
+REOPEN_S = 2 * BACKOFF_MAX_S  # not registered this long: a new Command connection
 
 
 @dataclass(frozen=True)
@@ -57,10 +64,21 @@ class RobotConfig:
     parent_pid: int | None = None  # stop when this process is gone (agents a demo started)
     log_level: str = "INFO"
     token: str | None = field(default=None, repr=False)  # the robot's token (--auth tokens)
+    # CURVE (curve.load_public / load_secret): the server's public key; the robot's key pair
+    # (None with a server key: a fresh pair at start)
+    server_key: bytes | None = None
+    client_keys: tuple[bytes, bytes] | None = field(default=None, repr=False)
+    max_message_bytes: int = protocol.MAX_MESSAGE_BYTES
 
     def __post_init__(self) -> None:
-        if not self.id or len(self.id) > 64:
-            raise ConfigError("--id", "must be 1 to 64 characters")
+        if not protocol.valid_id(self.id):
+            raise ConfigError(
+                "--id", f"must be 1 to 64 characters, none a control character: {shown(self.id)}"
+            )
+        if self.client_keys is not None and self.server_key is None:
+            raise ConfigError("--client-key", "needs --server-key (the server's public key)")
+        if self.max_message_bytes < 1024:
+            raise ConfigError("max_message_bytes", f"must be >= 1024, got {self.max_message_bytes}")
         if not self.server.startswith(("tcp://", "ipc://", "inproc://")):
             raise ConfigError("--server", f"expected tcp://HOST:PORT, got {self.server!r}")
         if self.server.startswith("tcp://") and ":" not in self.server[len("tcp://") :]:
@@ -98,14 +116,35 @@ class Controller:
         self._sub: zmq.Socket[bytes] | None = None
         self._push: zmq.Socket[bytes] | None = None
         self._endpoints: tuple[str, str] | None = None
+        self._cmd_opened = 0.0
+        self._keys = cfg.client_keys
+        if cfg.server_key is not None and self._keys is None:
+            self._keys = zmq.curve_keypair()  # one pair for all three sockets
 
     # ------------------------------------------------------------------ sockets
 
+    def _socket(self, kind: int) -> zmq.Socket[bytes]:
+        assert self._ctx is not None
+        sock = self._ctx.socket(kind)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, self.cfg.max_message_bytes)
+        if self.cfg.server_key is not None:
+            curve.make_client(sock, self.cfg.server_key, self._keys)
+        return sock
+
     def _open(self) -> None:
         self._ctx = zmq.Context()
-        cmd = self._ctx.socket(zmq.DEALER)
+        self._open_command()
+
+    def _open_command(self) -> None:
+        """A new DEALER on the Command broker (replacing the old one): ZeroMQ does not
+        reconnect a socket whose CURVE handshake the server refused (a key not yet on its
+        allow-list), so one that has heard nothing for :data:`REOPEN_S` starts afresh."""
+        if self._cmd is not None:
+            self._cmd.close(0)
+        self._cmd_opened = time.monotonic()
+        cmd = self._socket(zmq.DEALER)
         cmd.setsockopt(zmq.IDENTITY, self.cfg.id.encode())
-        cmd.setsockopt(zmq.LINGER, 0)
         cmd.setsockopt(zmq.IMMEDIATE, 1)
         cmd.setsockopt(zmq.RECONNECT_IVL, int(BACKOFF_MIN_S * 1000))
         cmd.setsockopt(zmq.RECONNECT_IVL_MAX, int(BACKOFF_MAX_S * 1000))
@@ -119,12 +158,10 @@ class Controller:
         for sock in (self._sub, self._push):
             if sock is not None:
                 sock.close(0)
-        sub = self._ctx.socket(zmq.SUB)
-        sub.setsockopt(zmq.LINGER, 0)
+        sub = self._socket(zmq.SUB)
         sub.setsockopt(zmq.SUBSCRIBE, b"")
         sub.connect(task_ep)
-        push = self._ctx.socket(zmq.PUSH)
-        push.setsockopt(zmq.LINGER, 0)
+        push = self._socket(zmq.PUSH)
         push.setsockopt(zmq.IMMEDIATE, 1)
         push.connect(bidding_ep)
         self._sub, self._push = sub, push
@@ -195,7 +232,7 @@ class Controller:
         try:
             msg = protocol.parse_server_message(frame)
         except protocol.BadMessage as exc:
-            log.warning("dropped a message from the server (%s)", exc)
+            log.warning("dropped a message from the server (%s)", shown(exc, 200))
             return
         if isinstance(msg, protocol.Registered):
             self.registered = True
@@ -209,11 +246,15 @@ class Controller:
             log.info("%s: registered, holding %d task(s)", self.cfg.id, len(msg.tasks))
         elif isinstance(msg, protocol.Assign):
             log.info(
-                "%s: assigned %s %s -> %s", self.cfg.id, msg.task.id, msg.task.start, msg.task.end
+                "%s: assigned %s %s -> %s",
+                self.cfg.id,
+                shown(msg.task.id),
+                msg.task.start,
+                msg.task.end,
             )
             self.driver.assign(msg.task)
         elif isinstance(msg, protocol.Cancel):
-            log.info("%s: drop %s (%s)", self.cfg.id, msg.task, msg.reason)
+            log.info("%s: drop %s (%s)", self.cfg.id, shown(msg.task), shown(msg.reason, 200))
             self.driver.cancel(msg.task)
         elif isinstance(msg, protocol.Sync):
             self.driver.sync(self._not_done(msg.tasks))
@@ -229,7 +270,7 @@ class Controller:
             if msg.reregister:
                 self.registered = False
             else:
-                log.warning("%s: %s; stopping", self.cfg.id, msg.reason)
+                log.warning("%s: %s; stopping", self.cfg.id, shown(msg.reason, 200))
                 self.removed = True
                 self._stop.set()
 
@@ -237,7 +278,7 @@ class Controller:
         try:
             msg = protocol.parse_server_message(frame)
         except protocol.BadMessage as exc:
-            log.warning("dropped a broadcast (%s)", exc)
+            log.warning("dropped a broadcast (%s)", shown(exc, 200))
             return
         self.broadcasts += 1
         if isinstance(msg, protocol.Announce):
@@ -311,6 +352,10 @@ class Controller:
                         )
                         break
                 if not self.registered and now >= next_register:
+                    if now - max(last_heard, self._cmd_opened) > REOPEN_S:
+                        self._open_command()  # the register below waits for the connection
+                        next_register = now + BACKOFF_MIN_S
+                        continue
                     self._register()
                     next_register = now + backoff
                     backoff = min(backoff * 2, BACKOFF_MAX_S)
@@ -320,7 +365,7 @@ class Controller:
 
     def _drive(self) -> None:
         for task_id, event in self.driver.step():
-            log.info("%s: %s %s", self.cfg.id, event, task_id)
+            log.info("%s: %s %s", self.cfg.id, event, shown(task_id))
             update = protocol.TaskUpdate(
                 robot=self.cfg.id,
                 task=task_id,

@@ -14,9 +14,10 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from fleetbid.contracts.version import __version__
-from fleetbid.service import db_health
-from fleetbid.service.api.routes import robots, system, tasks, tokens
+from fleetbid.service import db_health, http_guard
+from fleetbid.service.api.routes import audit, robots, system, tasks, tokens
 from fleetbid.service.assembly import FleetService
+from fleetbid.service.audit import AuditMiddleware
 from fleetbid.service.auth import TokenBucket
 from fleetbid.service.dashboard import live, pages
 from fleetbid.service.errors import Invalid, ServiceError
@@ -66,7 +67,11 @@ def create_app(fleet: FleetService, start: bool = True) -> FastAPI:
         return JSONResponse(status_code=422, content={"detail": detail})
 
     db_health.install(app)  # a database outage: 503 + Retry-After (issue 8)
-    for module in (tasks, robots, system, live, tokens):
+    http_guard.install(app, st)  # Host, Origin, body size: before any route reads (hardening)
+    # the audit log, outermost: every POST/PUT/PATCH/DELETE, the guard's refusals too, with its
+    # actor and status (service/audit.py)
+    app.add_middleware(AuditMiddleware, audit=fleet.audit, auth=fleet.auth)
+    for module in (tasks, robots, system, live, tokens, audit):
         app.include_router(module.router, prefix="/api")
     if fleet.settings.mqtt:  # VDA 5050 master control (docs/vda5050.md)
         from fleetbid.service.vda5050.routes import router as vda5050_router

@@ -40,7 +40,9 @@ from fleetbid.core.dispatchers import DISPATCHERS, dispatch_round, mask_bids
 from fleetbid.core.types import AuctionView
 from fleetbid.service.db.models import AMR, BUSY, HELD_STATES, IDLE, QUEUED, AuctionRound, Bid, Task
 from fleetbid.service.db_health import is_unavailable, outage_log
-from fleetbid.service.robots import sweep_offline
+from fleetbid.service.errors import Conflict
+from fleetbid.service.lease import Lease, LeaseLost
+from fleetbid.service.robots import alert_lost_loads, sweep_offline
 from fleetbid.service.schemas import AuctioneerPublic, AwardPublic, RoundMatrix, RoundPublic
 from fleetbid.service.tasks import award_many, iso, task_info
 
@@ -213,11 +215,21 @@ def sub_view(view: AuctionView, rows: np.ndarray) -> AuctionView:
 
 
 class Auctioneer:
-    """The dispatch rounds; ``publish`` puts a message on the Task broker for every robot."""
+    """The dispatch rounds; ``publish`` puts a message on the Task broker for every robot.
 
-    def __init__(self, fleet: Fleet, publish: Callable[[BaseModel], None]) -> None:
+    With a ``lease`` (:mod:`.lease`) rounds, the offline sweep and the lost-load alerts run only
+    while this server holds it; without one (a context of the tests) always."""
+
+    def __init__(
+        self, fleet: Fleet, publish: Callable[[BaseModel], None], lease: Lease | None = None
+    ) -> None:
         self.fleet = fleet
         self.publish = publish
+        self.lease = lease
+        self._was_holding: bool | None = None  # what the last look at the lease found
+        # told True when this server comes to hold the lease, False when it loses it (the
+        # composition starts and stops the VDA 5050 master with it)
+        self.on_lease_change: Callable[[bool], None] | None = None
         self.rng = np.random.default_rng(fleet.settings.seed)
         self.late_bids = 0
         self._bid_lock = threading.Lock()
@@ -263,15 +275,59 @@ class Auctioneer:
         if self._thread is not None:
             self._thread.join(timeout=5)
 
+    def dispatching(self) -> bool:
+        """Does this server dispatch now? Keeps (renews or tries to take) the lease and logs
+        one line when that changes: standing by, taking over, losing it."""
+        if self.lease is None:
+            return True
+        held = self.lease.keep()
+        if held != self._was_holding:
+            self._on_lease_change(held)
+        return held
+
+    def _on_lease_change(self, held: bool) -> None:
+        lease = self.lease
+        assert lease is not None
+        first = self._was_holding is None
+        self._was_holding = held
+        if self.on_lease_change is not None:
+            try:
+                self.on_lease_change(held)
+            except Exception:
+                log.exception("auctioneer: following the lease change failed")
+        if held:
+            with self.fleet.session() as s:  # rounds the previous holder stored go on
+                self._next_id = (s.scalar(select(func.max(AuctionRound.id))) or 0) + 1
+            if not first:
+                self.fleet.took_over_at = time.time()  # its robots get time to report here
+                log.warning("took over the %s lease: this server dispatches now", lease.name)
+            return
+        try:
+            other = lease.current()
+            who = f"{other.holder} (until {time.ctime(other.expires_at)})" if other else "nobody"
+        except Exception:  # the database is away: the next look says more
+            who = "another server"
+        log.warning(
+            "standing by: the %s lease is held by %s; this server runs no rounds until it is "
+            "released or expires",
+            lease.name,
+            who,
+        )
+
     def _loop(self) -> None:
         while not self._stop.is_set():
             t0 = time.monotonic()
             try:
-                gone = sweep_offline(self.fleet)
-                if gone:
-                    log.warning("robots offline (heartbeat timeout): %s", ", ".join(gone))
-                if not self.fleet.run.paused:
-                    self.run_round()
+                if self.dispatching():
+                    gone = sweep_offline(self.fleet)
+                    if gone:
+                        log.warning("robots offline (heartbeat timeout): %s", ", ".join(gone))
+                    alert_lost_loads(self.fleet)
+                    if not self.fleet.run.paused:
+                        with self._round_lock:
+                            self._round(True)
+            except LeaseLost:
+                self._on_lease_change(False)
             except Exception as exc:
                 if is_unavailable(exc):  # a database outage: one line, not a traceback a tick
                     self.fleet.db_failed_at = time.time()
@@ -302,9 +358,20 @@ class Auctioneer:
     # ------------------------------------------------------------------ a round
 
     def run_round(self, wait: bool = True) -> RoundPublic | None:
-        """One dispatch round now; ``None`` when there is nothing to dispatch."""
-        with self._round_lock:
-            return self._round(wait)
+        """One dispatch round now; ``None`` when there is nothing to dispatch. ``Conflict``
+        on a server that stands by (another one holds the dispatcher lease)."""
+        if self.lease is not None and not self.lease.held and not self.dispatching():
+            other = self.lease.current()
+            raise Conflict(
+                "this server stands by: the dispatcher lease is held by "
+                f"{other.holder if other else 'another server'}"
+            )
+        try:
+            with self._round_lock:
+                return self._round(wait)
+        except LeaseLost as exc:
+            self._on_lease_change(False)
+            raise Conflict(f"this server stands by now: {exc}") from None
 
     def _round(self, wait: bool) -> RoundPublic | None:
         fleet = self.fleet
@@ -353,6 +420,8 @@ class Auctioneer:
             state = _live_state(fleet, s, now)
             if state is None:
                 return None
+            if self.lease is not None:
+                self.lease.fence(s, now)  # LeaseLost: another server took over; roll back
             view = state.view
             bids = np.zeros((view.num_agents, view.num_slots), dtype=np.int64)
             source = np.array(

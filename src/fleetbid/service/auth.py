@@ -2,9 +2,9 @@
 
 Roles, each including the ones before it: ``viewer`` (read), ``operator`` (create, cancel and
 assign tasks, pause robots, change dispatch settings), ``admin`` (register and remove robots,
-issue and revoke tokens). A ``robot`` token belongs to one robot id: it may report, bid and
-complete only for that robot, over ZeroMQ (``token`` in every message) and over the two REST
-routes robots use (``PUT /api/robots/{id}/state``, ``POST /api/tasks/{id}/progress``).
+issue and revoke tokens, read the audit log). A ``robot`` token belongs to one robot id: it may
+report, bid and complete only for that robot, over ZeroMQ (``token`` in every message) and over
+the two REST routes robots use (``PUT /api/robots/{id}/state``, ``POST /api/tasks/{id}/progress``).
 
 Every route declares its rule with one :class:`Require` dependency (``tests/reliability/
 test_security_auth.py`` walks ``app.routes`` and fails for a route without one). With
@@ -17,22 +17,31 @@ and since a token has 256 bits of entropy, a fast keyed hash is enough (a slow p
 such as bcrypt protects low-entropy passwords against guessing; nobody can guess 2^256). The
 pepper (``FLEETBID_TOKEN_PEPPER``) keeps even a database dump from checking candidate tokens.
 The same HMAC is the lookup key (unique index), so a check is one indexed read.
+
+A token may expire (``expires_at``, set from ``--expires-in 30d`` or the API's ``expires_in``):
+after it, the API answers 401 ``token expired …`` and the brokers drop the robot's messages.
+Removing a robot (``DELETE /api/robots/{id}``) revokes every token of that robot, so a removed
+robot cannot come back with a token it was given before; an admin re-admits it by issuing a
+new robot token.
 """
 
 from __future__ import annotations
 
 import hashlib
 import hmac
+import logging
 import math
+import re
 import secrets
 import threading
 import time
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Annotated
 
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 from fleetbid.service.db.models import ApiToken
 
@@ -53,6 +62,10 @@ ROBOT_SELF = "robot-self"  # a rule: operator, or the robot the request is about
 COOKIE = "fleetbid_token"
 PREFIX = "fbt_"
 CACHE_S = 5.0  # a revoked robot token is refused within this time on the brokers
+EXPIRED = "token expired"  # the start of the 401 detail for an expired token
+INVALID = "invalid or revoked token"
+
+log = logging.getLogger("fleetbid.service.auth")
 
 
 def new_token() -> str:
@@ -83,13 +96,56 @@ class Principal:
 ANONYMOUS = Principal(None, "anonymous", ADMIN)  # every request while auth is off
 
 
+# ----------------------------------------------------------------------------- durations
+
+UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
+MAX_EXPIRY_S = 3650 * 86400.0  # ten years
+_DURATION = re.compile(r"\s*(\d+(?:\.\d+)?)\s*([smhd]?)\s*", re.IGNORECASE)
+
+
+def parse_duration(value: object) -> float:
+    """Seconds of a duration: ``30d``, ``12h``, ``15m``, ``90s`` or a number of seconds; more
+    than 0 and at most ten years (``ValueError`` naming what was expected)."""
+    seconds: float | None = None
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        seconds = float(value)
+    elif isinstance(value, str) and len(value) <= 32:
+        m = _DURATION.fullmatch(value)
+        if m is not None:
+            seconds = float(m.group(1)) * UNITS[(m.group(2) or "s").lower()]
+    if seconds is None or not math.isfinite(seconds):
+        raise ValueError(
+            f"expected a duration such as 30d, 12h, 15m, 90s or a number of seconds, got {value!r}"
+        )
+    if not 0 < seconds <= MAX_EXPIRY_S:
+        raise ValueError(f"a duration must be more than 0 s and at most 3650d, got {value!r}")
+    return seconds
+
+
+def iso(ts: float) -> str:
+    """A time stamp as ISO 8601 in UTC, to the second."""
+    return datetime.fromtimestamp(ts, tz=UTC).isoformat(timespec="seconds")
+
+
 # ----------------------------------------------------------------------------- the token table
 
 
 def create_token(
-    s: Session, role: str, name: str, robot: str | None, pepper: str | None, now: float
+    s: Session,
+    role: str,
+    name: str,
+    robot: str | None,
+    pepper: str | None,
+    now: float,
+    expires_in: float | None = None,
 ) -> tuple[ApiToken, str]:
-    """Store a new token (its hash) and return the row and the token, shown only now."""
+    """Store a new token (its hash) and return the row and the token, shown only now;
+    ``expires_in`` seconds from ``now`` it expires (``None``: it lives until revoked)."""
+    if expires_in is not None:
+        try:
+            expires_in = parse_duration(expires_in)
+        except ValueError as exc:
+            raise ValueError(f"expires-in: {exc}") from None
     if role not in ROLES:
         raise ValueError(f"role: expected one of {', '.join(ROLES)}, got {role!r}")
     if (role == ROBOT) != (robot is not None):
@@ -103,6 +159,7 @@ def create_token(
         hint=token[: len(PREFIX) + 4],
         created_at=now,
         revoked_at=None,
+        expires_at=None if expires_in is None else now + expires_in,
     )
     s.add(row)
     s.flush()
@@ -120,6 +177,22 @@ def revoke_token(s: Session, token_id: int, now: float) -> ApiToken | None:
     return row
 
 
+def revoke_robot_tokens(s: Session, robot: str, now: float) -> list[int]:
+    """Revoke every unrevoked token of ``robot`` (its removal); returns their ids."""
+    ids = list(
+        s.scalars(
+            select(ApiToken.id).where(ApiToken.robot_id == robot, ApiToken.revoked_at.is_(None))
+        )
+    )
+    if ids:
+        s.execute(update(ApiToken).where(ApiToken.id.in_(ids)).values(revoked_at=now))
+    return ids
+
+
+def is_expired(row: ApiToken, now: float) -> bool:
+    return row.expires_at is not None and row.expires_at <= now
+
+
 class Authenticator:
     """Checks tokens against the database: API requests, and robot messages (cached)."""
 
@@ -129,24 +202,36 @@ class Authenticator:
         pepper = fleet.settings.token_pepper
         self.pepper = pepper.get_secret_value() if pepper is not None else None
         self._robots: dict[str, tuple[str | None, float]] = {}  # hash → (robot id, until)
+        self._forgotten = 0  # bumped by forget_robot: a check begun before it is not cached
         self._lock = threading.Lock()
 
     def hash(self, token: str) -> str:
         return hash_token(token, self.pepper)
 
-    def lookup(self, token: str) -> Principal | None:
-        """The principal of a valid, unrevoked token; ``None`` for anything else."""
+    def check(self, token: str) -> tuple[Principal | None, float | None, str]:
+        """``(principal, expires_at, "")`` for a valid token; ``(None, None, why)`` for any
+        other (why: :data:`INVALID`, or :data:`EXPIRED` and when)."""
         if not token.startswith(PREFIX) or len(token) > 128:
-            return None
+            return None, None, INVALID
         with self.fleet.session() as s:
-            row = s.scalars(
-                select(ApiToken).where(
-                    ApiToken.hash == self.hash(token), ApiToken.revoked_at.is_(None)
-                )
-            ).first()
-            if row is None:
-                return None
-            return Principal(row.id, row.name, row.role, row.robot_id)
+            row = s.scalars(select(ApiToken).where(ApiToken.hash == self.hash(token))).first()
+            if row is None or row.revoked_at is not None:
+                return None, None, INVALID
+            if is_expired(row, self.fleet.now()):
+                assert row.expires_at is not None
+                return None, None, f"{EXPIRED} at {iso(row.expires_at)} (issue a new one)"
+            return Principal(row.id, row.name, row.role, row.robot_id), row.expires_at, ""
+
+    def lookup(self, token: str) -> Principal | None:
+        """The principal of a valid token (unrevoked, unexpired); ``None`` for anything else."""
+        return self.check(token)[0]
+
+    def forget_robot(self, robot: str) -> None:
+        """Drop the brokers' cached checks of ``robot``'s tokens (revoked: refused at once)."""
+        with self._lock:
+            self._forgotten += 1
+            for key in [k for k, (owner, _) in self._robots.items() if owner == robot]:
+                del self._robots[key]
 
     def robot_ok(self, robot: str, token: str | None) -> bool:
         """May this message, claiming to come from ``robot``, be accepted?"""
@@ -158,13 +243,20 @@ class Authenticator:
         now = time.monotonic()
         with self._lock:
             hit = self._robots.get(key)
+            forgotten = self._forgotten
         if hit is None or hit[1] < now:
-            p = self.lookup(token)
+            p, expires_at, why = self.check(token)
             owner = p.robot if p is not None and p.role == ROBOT else None
+            until = now + CACHE_S
+            if owner is not None and expires_at is not None:  # not trusted past its expiry
+                until = min(until, now + max(0.0, expires_at - self.fleet.now()))
+            if why.startswith(EXPIRED):
+                log.warning("a message for robot %r with an expired token (%s)", robot, why)
             with self._lock:
                 if len(self._robots) > 10000:  # bounded: a flood of wrong tokens
                     self._robots.clear()
-                self._robots[key] = (owner, now + CACHE_S)
+                if forgotten == self._forgotten:  # else a revocation raced this check
+                    self._robots[key] = (owner, until)
             hit = (owner, 0.0)
         return hit[0] == robot
 
@@ -218,9 +310,9 @@ class Require:
                 "authentication required: send the header 'Authorization: Bearer <token>' "
                 "(tokens: fleetbid token create)"
             )
-        principal = auth.lookup(token) if token else None
+        principal, _, why = auth.check(token) if token else (None, None, INVALID)
         if principal is None:
-            raise _unauthorized("invalid or revoked token")
+            raise _unauthorized(why)
         request.state.principal = principal
         if self.role == ROBOT_SELF:
             if principal.role == ROBOT or principal.may(OPERATOR):

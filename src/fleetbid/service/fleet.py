@@ -83,6 +83,10 @@ class Fleet:
         )
         self.commands: CommandPort = Unrouted()
         self.running = False
+        self.took_over_at = 0.0  # when this server last took the dispatcher lease (lease.py)
+        self.warned: set[tuple[str, str]] = set()  # (what, robot): warnings logged once
+        self.transports: dict[str, str] = {}  # robot id -> its transport (robots.transport_of)
+        self._tx = threading.local()  # per thread: the outboxes of the open write transactions
 
     # ------------------------------------------------------------------ life cycle
 
@@ -118,8 +122,17 @@ class Fleet:
     def send(self, robot_id: str, msg: BaseModel) -> None:
         """Tell one robot something through the installed :class:`CommandPort` (a VDA 5050
         vehicle through the master controller, any other robot over the Command broker;
-        non-blocking, safe inside a transaction)."""
-        self.commands.send(robot_id, msg)
+        non-blocking).
+
+        Inside :meth:`writing` the command waits in the transaction's outbox and goes out only
+        after the commit (dropped on a rollback): a robot is never told of an award, a cancel
+        or a re-queue that the database does not hold (a server killed during a slow commit
+        had robots complete tasks the database still had ``queued``)."""
+        outboxes: list[list[tuple[str, BaseModel]]] | None = getattr(self._tx, "outboxes", None)
+        if outboxes:
+            outboxes[-1].append((robot_id, msg))
+        else:
+            self.commands.send(robot_id, msg)
 
     # ------------------------------------------------------------------ helpers
 
@@ -130,14 +143,27 @@ class Fleet:
 
     @contextmanager
     def writing(self) -> Iterator[Session]:
-        """A session under the write lock; commits on success, rolls back on error."""
+        """A session under the write lock; commits on success, rolls back on error.
+
+        Commands sent meanwhile (:meth:`send`) are kept in this transaction's outbox and sent,
+        in order and still under the lock, once the commit has succeeded; a rollback drops
+        them."""
+        outboxes: list[list[tuple[str, BaseModel]]] | None = getattr(self._tx, "outboxes", None)
+        if outboxes is None:
+            outboxes = self._tx.outboxes = []
         with self.lock, self.sessions() as s:
+            box: list[tuple[str, BaseModel]] = []
+            outboxes.append(box)
             try:
                 yield s
                 s.commit()
             except BaseException:
                 s.rollback()
                 raise
+            finally:
+                outboxes.pop()
+            for robot_id, msg in box:
+                self.commands.send(robot_id, msg)
 
     def now(self) -> float:
         return time.time()

@@ -5,25 +5,67 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    Strict,
+    field_validator,
+)
 
-Key = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:\-]+$")]
+from fleetbid.service.auth import parse_duration
+
+
+def _not_a_dot_segment(value: str) -> str:
+    """``.``, ``..`` (any run of dots) would be a dot segment in ``/api/tasks/{id}/…``: a client
+    or proxy normalises it away and the URL names another resource."""
+    if value.strip(".") == "":
+        raise ValueError("an id made only of dots cannot be used in a URL path")
+    return value
+
+
+def _step_or_time(value: Any) -> Any:
+    """A deadline is a step (an integer, not a boolean) or an ISO 8601 time (a string)."""
+    if value is None or isinstance(value, (str, datetime)):
+        return value
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    raise ValueError("expected a step (an integer) or an ISO 8601 time")
+
+
+# Ids appear in URL paths: letters, digits and _ . : - only, and not only dots (hardening).
+Key = Annotated[
+    str,
+    Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:\-]+$"),
+    AfterValidator(_not_a_dot_segment),
+]
 Location = tuple[int, int] | str
 Position = tuple[float, float]
+# Request bodies take strict numbers: JSON ``true``/``false`` were taken as 1 and 0 where a
+# number is expected (an integer is still a valid float).
+Int = Annotated[int, Strict()]
+Float = Annotated[float, Strict()]
+Deadline = Annotated[int | datetime | None, BeforeValidator(_step_or_time)]
+LocationIn = tuple[Int, Int] | str
+PositionIn = tuple[Float, Float]
+MAX_PARTS = 1000  # parts in one basket: 200 000 held the write lock 22 s (hardening)
+MAX_QUANTITY = 2**31 - 1  # the ``part.quantity`` column: a 32-bit integer on PostgreSQL/MariaDB
 
 
 class PartIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     name: Annotated[str, Field(min_length=1, max_length=128)]
-    quantity: Annotated[int, Field(ge=1)] = 1
+    quantity: Annotated[Int, Field(ge=1, le=MAX_QUANTITY)] = 1
 
 
 class BasketIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     label: Annotated[str, Field(min_length=1, max_length=64)]
-    parts: list[PartIn] = Field(default_factory=list)
+    parts: list[PartIn] = Field(default_factory=list, max_length=MAX_PARTS)
 
 
 class TaskCreate(BaseModel):
@@ -34,10 +76,10 @@ class TaskCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    start: Location
-    end: Location
-    deadline: int | datetime | None = None
-    ability: Annotated[int, Field(ge=0, le=2)] = 0
+    start: LocationIn
+    end: LocationIn
+    deadline: Deadline = None
+    ability: Annotated[Int, Field(ge=0, le=2)] = 0
     id: Key | None = None
     robot: Key | None = None
     basket: BasketIn | None = None
@@ -130,18 +172,18 @@ class RobotCreate(BaseModel):
 
     id: Key
     name: Annotated[str, Field(max_length=128)] = ""
-    ability: Annotated[int, Field(ge=0, le=2)] = 0
-    position: Position = (0.0, 0.0)
-    battery: Annotated[float, Field(ge=0, le=1)] = 1.0
+    ability: Annotated[Int, Field(ge=0, le=2)] = 0
+    position: PositionIn = (0.0, 0.0)
+    battery: Annotated[Float, Field(ge=0, le=1)] = 1.0
 
 
 class RobotState(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    position: Position
-    battery: Annotated[float, Field(ge=0, le=1)] = 1.0
+    position: PositionIn
+    battery: Annotated[Float, Field(ge=0, le=1)] = 1.0
     status: Literal["idle", "busy", "paused"] = "idle"
-    distance: Annotated[float, Field(ge=0)] = 0.0
+    distance: Annotated[Float, Field(ge=0)] = 0.0
 
 
 class RobotPublic(BaseModel):
@@ -185,10 +227,10 @@ class AuctioneerUpdate(BaseModel):
     bidding: Literal["mixed", "server"] | None = None
 
     # bounded: a huge tick overflowed the auctioneer's wait and ended its thread (issue 8)
-    lookahead: Annotated[int, Field(ge=1, le=10000)] | None = None
-    queue: Annotated[int, Field(ge=0, le=10000)] | None = None
-    tick_s: Annotated[float, Field(gt=0, le=3600)] | None = None
-    bid_window_s: Annotated[float, Field(ge=0, le=60)] | None = None
+    lookahead: Annotated[Int, Field(ge=1, le=10000)] | None = None
+    queue: Annotated[Int, Field(ge=0, le=10000)] | None = None
+    tick_s: Annotated[Float, Field(gt=0, le=3600)] | None = None
+    bid_window_s: Annotated[Float, Field(ge=0, le=60)] | None = None
     paused: bool | None = None
 
     @field_validator("dispatcher")
@@ -300,6 +342,18 @@ class BrokerHealth(BaseModel):
     received: int
     rejected: int
     rejected_by_reason: dict[str, int]
+    rejected_by_sender: dict[str, int] = {}  # the senders with the most drops (escaped)
+    curve: bool = False  # CURVE encryption on the robot links
+    slowest_read_ms: float = 0.0
+    slowest_flush_ms: float = 0.0
+
+
+class LeaseHealth(BaseModel):
+    """Which server dispatches on this database (``service/lease.py``)."""
+
+    held: bool  # this server dispatches
+    holder: str | None  # HOST:PID:ID of the server that holds the lease, if any
+    expires_at: str | None  # ISO 8601
 
 
 class DatabaseHealth(BaseModel):
@@ -317,6 +371,7 @@ class HealthPublic(BaseModel):
     brokers: BrokerHealth
     auctioneer: AuctioneerPublic
     robots_online: int
+    lease: LeaseHealth | None = None
 
 
 class ApiIndex(BaseModel):
@@ -345,6 +400,15 @@ class TokenCreate(BaseModel):
     role: Literal["viewer", "operator", "admin", "robot"]
     name: Annotated[str, Field(max_length=128)] = ""
     robot: Key | None = None
+    expires_in: Annotated[
+        float | None,
+        Field(description="Expire after this long: 30d, 12h, 15m, 90s or seconds (default never)."),
+    ] = None
+
+    @field_validator("expires_in", mode="before")
+    @classmethod
+    def _duration(cls, value: object) -> float | None:
+        return None if value is None else parse_duration(value)
 
 
 class TokenPublic(BaseModel):
@@ -357,6 +421,8 @@ class TokenPublic(BaseModel):
     hint: str
     created: datetime
     revoked: datetime | None
+    expires: datetime | None = None
+    expired: bool = False
 
 
 class TokenIssued(TokenPublic):

@@ -55,6 +55,7 @@ def build_server(settings: Settings) -> tuple[FleetService, uvicorn.Server]:
 
     from fleetbid.service.app import create_app
     from fleetbid.service.assembly import FleetService
+    from fleetbid.service.http_protocol import protocol_class
 
     check_port(settings.host, settings.port)
     fleet = FleetService(settings)
@@ -66,6 +67,8 @@ def build_server(settings: Settings) -> tuple[FleetService, uvicorn.Server]:
         log_level="warning",
         access_log=False,
         timeout_graceful_shutdown=2,  # an open dashboard stream must not hold a shutdown
+        # h11 with a deadline on each request's head and body (slowloris): --request-timeout-s
+        http=protocol_class(settings.request_timeout_s),
         ssl_keyfile=str(settings.ssl_keyfile) if settings.ssl_keyfile else None,
         ssl_certfile=str(settings.ssl_certfile) if settings.ssl_certfile else None,
     )
@@ -124,6 +127,9 @@ def serve(settings: Settings, announce: Callable[[FleetService, int], None] | No
     except BaseException:
         sock.close()
         raise
+    # Listening from here on (uvicorn listens again, harmlessly): a client that connects after
+    # the start line, printed before uvicorn's loop runs, waits in the backlog, not refused.
+    sock.listen(2048)
     if announce is not None:
         announce(fleet, port)
     freeze_startup_heap()

@@ -52,6 +52,21 @@ class Settings(BaseSettings):
     heartbeat_timeout_s: float = Field(
         5.0, gt=0, description="Silence [s] after which a robot is offline."
     )
+    load_loss_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        description="Silence [s] of an offline robot carrying a load before an operator alert.",
+    )
+    lease: Literal["standby", "refuse"] = Field(
+        "standby",
+        description=(
+            "Another server dispatching on the database: standby (run no rounds until its "
+            "lease ends, then take over) or refuse (exit 2)."
+        ),
+    )
+    lease_ttl_s: float = Field(
+        10.0, gt=0, le=3600, description="Seconds the dispatcher lease lasts unless renewed."
+    )
     map: Path | None = Field(
         None, description="Map JSON (grid, cell_size, stations); default 10 x 10."
     )
@@ -89,6 +104,21 @@ class Settings(BaseSettings):
     vda5050_vehicles: str | None = Field(
         None, description="Only these vehicles join: MANUFACTURER/SERIAL,… (default: any)."
     )
+    vda5050_manufacturers: str | None = Field(
+        None, description="Only vehicles of these VDA 5050 manufacturers: A,B,… (default: any)."
+    )
+    vda5050_ability_by_load: str | None = Field(
+        None,
+        description="Ability from the factsheet's maxLoadMass: KG:LEVEL,… (e.g. 0:0,50:1,200:2).",
+    )
+    vda5050_lost_after_s: float = Field(
+        60.0,
+        ge=0,
+        description="A vehicle whose connection broke keeps its tasks this long [s] (0: none).",
+    )
+    vda5050_max_rate: float = Field(
+        100.0, ge=0, description="Messages/s a VDA 5050 sender may send; more dropped (0: off)."
+    )
 
     # Security (issue 8, docs/service.md "Authentication")
     auth: Literal["off", "tokens"] = Field(
@@ -104,6 +134,81 @@ class Settings(BaseSettings):
         0.0, ge=0, le=1e6, description="Task creations per second per token/client (0 = no limit)."
     )
     task_burst: int = Field(20, ge=1, le=1000000, description="Burst of --task-rate.")
+    # HTTP limits and the cross-site guard (service/http_guard.py, service/http_protocol.py)
+    max_body_bytes: int = Field(
+        1_048_576, ge=1024, le=2**31, description="Largest HTTP request body [bytes]; more: 413."
+    )
+    request_timeout_s: float = Field(
+        20.0,
+        gt=0,
+        le=3600,
+        description="Seconds a request's head and body may take to arrive; then it is closed.",
+    )
+    allowed_hosts: str | None = Field(
+        None,
+        description="More Host names the API answers to: NAME,.SUFFIX,… (* = any).",
+    )
+    allowed_origins: str | None = Field(
+        None,
+        description="More web origins that may change state: https://HOST[:PORT],….",
+    )
+
+    # The ZeroMQ robot links (fleet service hardening; docs/reliability.md)
+    advertise_host: str | None = Field(
+        None,
+        description=(
+            "Address robots are told to reach the Task and Bidding brokers at (default: --host; "
+            "with --host 0.0.0.0 this machine's address, logged)."
+        ),
+    )
+    zmq_max_message_bytes: int = Field(
+        8 * 1024 * 1024,
+        ge=1024,
+        le=2**31 - 1,
+        description="Largest ZeroMQ frame taken [bytes]; a bigger one drops its connection.",
+    )
+    zmq_peer_rate: float = Field(
+        200.0,
+        ge=0,
+        le=1e9,
+        description="ZeroMQ messages per second per robot connection (0 = no limit).",
+    )
+    zmq_peer_burst: int = Field(
+        1000, ge=1, le=10**9, description="Burst of --zmq-peer-rate [messages]."
+    )
+    zmq_reject_log_s: float = Field(
+        10.0,
+        gt=0,
+        le=3600,
+        description="Seconds between summaries (log line, event row) of dropped ZeroMQ messages.",
+    )
+    curve_secret_key: Path | None = Field(
+        None,
+        description="CURVE: the server's secret key file (fleetbid keys generate); encrypts links.",
+    )
+    curve_clients: Path | None = Field(
+        None,
+        description="CURVE: folder of allowed robots' public keys (*.key; default: any robot).",
+    )
+
+    @model_validator(mode="after")
+    def _zmq_links(self) -> Settings:
+        host = self.advertise_host
+        if host is not None and (
+            host in WILDCARD_HOSTS or not host.isprintable() or any(c in host for c in " /[]")
+        ):
+            raise ValueError(
+                f"advertise_host: {host!r} is not an address robots can reach "
+                "(a host name or an IP address)"
+            )
+        if self.curve_secret_key is not None and not Path(self.curve_secret_key).is_file():
+            raise ValueError(f"curve_secret_key: no such file {str(self.curve_secret_key)!r}")
+        if self.curve_clients is not None:
+            if self.curve_secret_key is None:
+                raise ValueError("curve_clients: needs --curve-secret-key (CURVE is off)")
+            if not Path(self.curve_clients).is_dir():
+                raise ValueError(f"curve_clients: no such folder {str(self.curve_clients)!r}")
+        return self
 
     @model_validator(mode="after")
     def _exposure(self) -> Settings:
@@ -150,6 +255,8 @@ class Settings(BaseSettings):
 
 
 SECRET_FIELDS = ("mqtt_password", "token_pepper")
+#: Bind addresses meaning "every interface" (robots cannot be told to connect to one).
+WILDCARD_HOSTS = frozenset({"0.0.0.0", "", "*", "::", "[::]"})
 
 
 def is_loopback(host: str) -> bool:

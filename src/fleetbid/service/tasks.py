@@ -4,6 +4,10 @@ Lifecycle ``queued → assigned → picked_up → completed``, or ``cancelled`` 
 task can also go back to ``queued`` when its robot goes offline before pickup. Every
 transition is one :class:`Event` row with its time and cause; the holder is the one
 ``task.robot_id`` column, so a task is never held by two robots.
+
+The robots are told (``assign``, ``cancel``) through :meth:`Fleet.send` inside the write
+transaction; :meth:`Fleet.writing` sends those commands only after the commit and drops them on
+a rollback, so no robot hears of an award the database does not hold.
 """
 
 from __future__ import annotations
@@ -341,7 +345,8 @@ def _assignable_robot(s: Session, robot_id: str, ability: int, field: str) -> AM
 def award(
     fleet: Fleet, s: Session, task: Task, robot: AMR, now: float, cause: str, round_id: int | None
 ) -> None:
-    """Give ``task`` to ``robot`` (tail of its queue), store it and tell the robot."""
+    """Give ``task`` to ``robot`` (tail of its queue), store it and tell the robot (once the
+    transaction has committed)."""
     last = s.scalar(select(func.max(Task.hold_order)).where(Task.robot_id == robot.id))
     transition(
         s,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, status
 
-from fleetbid.service import robots
+from fleetbid.service import auth, robots
 from fleetbid.service.api.deps import FleetDep
 from fleetbid.service.auth import ADMIN_RULE, OPERATOR_RULE, VIEWER_RULE, RobotSelf, act_for
 from fleetbid.service.schemas import RobotCreate, RobotPublic, RobotState
@@ -43,7 +43,13 @@ def report_state(
 
 @router.delete("/{robot_id}", response_model=RobotPublic, dependencies=[ADMIN_RULE])
 def remove_robot(fleet: FleetDep, robot_id: str) -> RobotPublic:
-    """Remove a robot at run time; what it has not picked up goes back to the queue."""
+    """Remove a robot at run time; what it has not picked up goes back to the queue. Its
+    robot tokens are revoked: it cannot register again with one issued before (an admin
+    re-admits it with a new token)."""
+    robots.get_robot(fleet, robot_id)  # 404 for an unknown robot, before revoking anything
+    with fleet.writing() as s:  # revoked first: a failed removal leaves it locked out
+        auth.revoke_robot_tokens(s, robot_id, fleet.now())
+    fleet.auth.forget_robot(robot_id)  # after the commit: the brokers refuse it at once
     return robots.remove(fleet, robot_id)
 
 

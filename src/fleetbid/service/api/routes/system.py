@@ -13,7 +13,7 @@ from fleetbid.contracts.version import __version__
 from fleetbid.service import robots
 from fleetbid.service.api.deps import FleetDep
 from fleetbid.service.auctioneer import recent_rounds
-from fleetbid.service.auth import OPERATOR_RULE, PUBLIC_RULE, VIEWER_RULE
+from fleetbid.service.auth import OPERATOR_RULE, PUBLIC_RULE, VIEWER_RULE, iso
 from fleetbid.service.dashboard.runs import run_dir
 from fleetbid.service.db.session import current_revision
 from fleetbid.service.errors import Invalid, NotFound
@@ -25,6 +25,7 @@ from fleetbid.service.schemas import (
     BrokerHealth,
     DatabaseHealth,
     HealthPublic,
+    LeaseHealth,
     MapPublic,
     MetricsPublic,
     RoundMatrix,
@@ -134,11 +135,20 @@ def health(fleet: FleetDep, response: Response) -> HealthPublic:
         revision=None,
     )
     online = 0
+    lease = getattr(fleet, "lease", None)  # the running service's (assembly.FleetService)
+    lease_health: LeaseHealth | None = None
     try:
         with fleet.engine.connect() as conn:
             conn.execute(text("SELECT 1"))
         db.revision = current_revision(fleet.engine)
         online = robots.online_count(fleet)
+        if lease is not None:
+            current = lease.current()
+            lease_health = LeaseHealth(
+                held=bool(lease.held),
+                holder=current.holder if current else None,
+                expires_at=iso(current.expires_at) if current else None,
+            )
     except Exception as exc:
         db.ok = False
         db.error = str(exc).splitlines()[0][:200]
@@ -152,4 +162,5 @@ def health(fleet: FleetDep, response: Response) -> HealthPublic:
         brokers=BrokerHealth.model_validate(fleet.brokers.health()),
         auctioneer=fleet.auctioneer.public(),
         robots_online=online,
+        lease=lease_health,
     )

@@ -46,8 +46,10 @@ export function askToken(message) {
 }
 
 // Calls of the public REST API (the dashboard does nothing the API cannot).
+// `X-Fleetbid-Client` marks the call as not CORS-simple: the server refuses a state change
+// without it (or a JSON body), so another site's page cannot pause the fleet (docs/service.md).
 export async function api(method, path, body) {
-  const init = { method, headers: {} };
+  const init = { method, headers: { "X-Fleetbid-Client": "dashboard" } };
   if (body !== undefined) {
     init.headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
