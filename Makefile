@@ -47,7 +47,11 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format src tests bench
 	$(VENV)/bin/ruff check --fix src tests bench
 
+# The VDA 5050 conformance vehicle (tests/vda5050/conformance) is Node.js on vda-5050-lib:
+# its packages are installed when npm is there (CI installs Node.js too); without them those
+# tests skip with a reason (and fail under FLEETBID_REQUIRE_SERVICES=1).
 test: $(STAMP) lint
+	@if command -v npm >/dev/null 2>&1 || [ -n "$$CI" ]; then bash scripts/ensure-node-deps.sh; fi
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

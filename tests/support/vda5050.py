@@ -9,6 +9,7 @@ the broker do not see each other.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import threading
@@ -230,3 +231,156 @@ def inject(url: str, interface: str, serial: str, fault: str, **params: Any) -> 
         ],
     }
     publish(url, f"{interface}/v2/fleetbid/{serial}/instantActions", json.dumps(msg).encode())
+
+
+class RawVehicle:
+    """A VDA 5050 vehicle the test scripts message by message (a raw paho client): it
+    announces itself ONLINE (retained; last will CONNECTIONBROKEN), publishes the states the test
+    writes (:meth:`state`: fields merged into the last state), and records the orders and
+    instant actions it receives with their QoS (its subscription is QoS 1, so a message
+    arrives with the QoS it was published with)."""
+
+    def __init__(
+        self,
+        url: str,
+        interface: str,
+        serial: str,
+        manufacturer: str = "fleetbid",
+        version: str = "2.0.0",
+        online: bool = True,
+    ) -> None:
+        self.url, self.interface, self.serial, self.manufacturer = (
+            url,
+            interface,
+            serial,
+            manufacturer,
+        )
+        self.version = version
+        self.received: list[tuple[str, int, dict[str, Any]]] = []  # (kind, qos, message)
+        self.lock = threading.Lock()
+        self.header_id = 0
+        self.last: dict[str, Any] = {
+            **vda_state(manufacturer, serial),
+            "agvPosition": {"x": 0.0, "y": 0.0, "theta": 0.0, "mapId": "report-10x10",
+                            "positionInitialized": True},
+        }  # fmt: skip
+        host, port, _ = parse_mqtt_url(url)
+        self.client = make_client(f"raw-{serial}-{uuid.uuid4().hex[:6]}", None, None, False)
+        will = {**self._header(), "connectionState": "CONNECTIONBROKEN"}
+        self.client.will_set(self.topic("connection"), json.dumps(will), qos=1, retain=True)
+        self.client.on_message = self._on_message
+        self.client.connect(host, port, keepalive=5)
+        self.client.subscribe(self.topic("order"), qos=1)
+        self.client.subscribe(self.topic("instantActions"), qos=1)
+        self.client.loop_start()
+        wait_until(lambda: self.client.is_connected(), 5, "the raw vehicle's connection")
+        if online:
+            self.connection("ONLINE")
+
+    def topic(self, kind: str) -> str:
+        return f"{self.interface}/v2/{self.manufacturer}/{self.serial}/{kind}"
+
+    def _header(self) -> dict[str, Any]:
+        self.header_id += 1
+        return {**vda_header(self.manufacturer, self.serial, self.header_id),
+                "version": self.version}  # fmt: skip
+
+    def _on_message(self, _c: Any, _u: Any, msg: Any) -> None:
+        with self.lock:
+            self.received.append((msg.topic.rsplit("/", 1)[-1], msg.qos, json.loads(msg.payload)))
+
+    def connection(self, state: str) -> None:
+        msg = {**self._header(), "connectionState": state}
+        self.client.publish(self.topic("connection"), json.dumps(msg), qos=1, retain=True)
+
+    def state(self, **fields: Any) -> dict[str, Any]:
+        """Publish a state: the last one with ``fields`` replaced."""
+        self.last = {**self.last, **fields, **self._header()}
+        self.client.publish(self.topic("state"), json.dumps(self.last), qos=0)
+        return self.last
+
+    def orders(self) -> list[dict[str, Any]]:
+        with self.lock:
+            return [m for k, _, m in self.received if k == "order"]
+
+    def order_qos(self) -> list[int]:
+        with self.lock:
+            return [q for k, q, _ in self.received if k == "order"]
+
+    def instant_types(self) -> list[str]:
+        with self.lock:
+            msgs = [m for k, _, m in self.received if k == "instantActions"]
+        return [a["actionType"] for msg in msgs for a in msg["actions"]]
+
+    def instant_ids(self, action_type: str) -> list[str]:
+        with self.lock:
+            msgs = [m for k, _, m in self.received if k == "instantActions"]
+        return [a["actionId"] for msg in msgs for a in msg["actions"]
+                if a["actionType"] == action_type]  # fmt: skip
+
+    def wait_order(self, n: int = 1, timeout: float = 10) -> dict[str, Any]:
+        """The ``n``-th order received (1 = the first)."""
+        wait_until(lambda: len(self.orders()) >= n, timeout, f"order {n} at {self.serial}")
+        return self.orders()[n - 1]
+
+    def accept(self, order: dict[str, Any], **fields: Any) -> dict[str, Any]:
+        """A state that runs ``order``: its nodes and edges to go, its actions WAITING."""
+        actions = [
+            {"actionId": a["actionId"], "actionType": a["actionType"], "actionStatus": "WAITING"}
+            for n in order["nodes"] for a in n["actions"]
+        ]  # fmt: skip
+        return self.state(
+            orderId=order["orderId"],
+            orderUpdateId=order["orderUpdateId"],
+            nodeStates=[{"nodeId": n["nodeId"], "sequenceId": n["sequenceId"], "released": True}
+                        for n in order["nodes"][1:]],
+            edgeStates=[{"edgeId": e["edgeId"], "sequenceId": e["sequenceId"], "released": True}
+                        for e in order["edges"]],
+            actionStates=actions,
+            **fields,
+        )  # fmt: skip
+
+    def finish(self, order: dict[str, Any], *statuses: tuple[str, str], **fields: Any) -> None:
+        """A state of ``order`` with the actions of ``statuses`` ((actionType, status), …) set
+        and, with all final, nothing left to go (at the order's last node)."""
+        states = {s[0]: s[1] for s in statuses}
+        actions = [
+            {"actionId": a["actionId"], "actionType": a["actionType"],
+             "actionStatus": states.get(a["actionType"], "WAITING")}
+            for n in order["nodes"] for a in n["actions"]
+        ]  # fmt: skip
+        done = all(a["actionStatus"] in ("FINISHED", "FAILED") for a in actions)
+        last = order["nodes"][-1]
+        self.state(
+            orderId=order["orderId"],
+            orderUpdateId=order["orderUpdateId"],
+            actionStates=actions,
+            **({"nodeStates": [], "edgeStates": [], "lastNodeId": last["nodeId"],
+                "lastNodeSequenceId": last["sequenceId"],
+                "agvPosition": {**self.last["agvPosition"], "x": last["nodePosition"]["x"],
+                                "y": last["nodePosition"]["y"]}} if done else {}),
+            **fields,
+        )  # fmt: skip
+
+    def close(self) -> None:
+        """Leave: OFFLINE, then the retained message cleared."""
+        self.client.publish(self.topic("connection"), b"", qos=1, retain=True).wait_for_publish(5)
+        self.client.disconnect()
+        self.client.loop_stop()
+
+
+@pytest.fixture
+def raw_vehicle(broker: str, interface: str) -> Iterator[Callable[..., RawVehicle]]:
+    """``make(serial, **options)``: a :class:`RawVehicle` on the broker and this test's
+    interface; closed (its retained connection cleared) at teardown."""
+    made: list[RawVehicle] = []
+
+    def make(serial: str, **options: Any) -> RawVehicle:
+        v = RawVehicle(broker, interface, serial, **options)
+        made.append(v)
+        return v
+
+    yield make
+    for v in made:
+        with contextlib.suppress(Exception):
+            v.close()

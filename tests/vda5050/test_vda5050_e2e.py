@@ -87,13 +87,19 @@ def test_mixed_fleet__robot_agents_and_vda5050_vehicles_share_one_auction(
 def test_killed_vehicle__last_will_requeues_unstarted_tasks(
     live_factory: Callable[..., Live], spawn_vehicle: Spawn, spy: Spy
 ) -> None:
-    live = live_factory(vda5050_state_timeout_s=30.0)  # only the last will can tell
+    # only the last will can tell; a vehicle whose connection broke keeps its order (6.2)
+    # until it is declared lost, 2 s later
+    live = live_factory(vda5050_state_timeout_s=30.0, vda5050_lost_after_s=2.0)
     proc = spawn_vehicle("slow", (0, 0), speed=0.5)
     live.wait_online("fleetbid-slow")
     task = live.post_task([9, 9], [9, 0])
     _wait_accepted(live, task["id"])
     proc.send_signal(signal.SIGKILL)
     proc.wait(5)
+    wait_until(
+        lambda: any("CONNECTIONBROKEN" in c for c in _events(live, task["id"])), 10, "the will"
+    )
+    assert live.task(task["id"])["status"] == "assigned"  # kept while not yet lost
     back = live.wait_status(task["id"], "queued", 10)
     assert back["robot"] is None
     assert any("CONNECTIONBROKEN" in c for c in _events(live, task["id"])), _events(

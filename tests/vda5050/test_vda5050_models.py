@@ -67,7 +67,7 @@ def test_order__last_node_pick_drop_even_odd_sequence_all_released(nodes: NodeMa
     assert data["nodes"][0]["nodePosition"] == {
         "x": 10.0,
         "y": -2.0,
-        "allowedDeviationXy": 0.1,
+        "allowedDeviationXY": 0.1,  # the standard's spelling (was the 2.0 schema's "Xy")
         "mapId": "report-10x10",
     }
     assert data["nodes"][-1]["nodePosition"]["x"] == 12.0

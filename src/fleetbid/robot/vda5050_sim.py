@@ -1,12 +1,14 @@
 """``fleetbid vda5050-sim``: simulated VDA 5050 vehicles on the grid.
 
 Each vehicle is one MQTT client with its own last will (``connection`` CONNECTIONBROKEN,
-retained). It accepts released orders whose first node is its last node, drives node to node
-at ``speed`` (straight lines between node positions), executes ``pick`` and ``drop`` (HARD:
-it stands still for ``action_s``), and publishes ``state`` on every event and every
-``state_s``, and ``visualization`` every ``visualization_s``. Instant actions:
-``cancelOrder``, ``stateRequest``, ``startPause``, ``stopPause``, ``factsheetRequest`` (answered
-FAILED: no factsheet), and the test hook ``fleetbidInjectFault`` with the parameter ``fault``:
+retained). It accepts released orders whose first node is trivially reachable (it stands in
+the node's deviation range, VDA 5050 6.6.3.1), drives node to node at ``speed`` (straight
+lines between node positions), executes ``pick`` and ``drop`` (HARD: it stands still for
+``action_s``), and publishes ``state`` on every event and every ``state_s``, and
+``visualization`` every ``visualization_s``. Instant actions: ``cancelOrder``,
+``stateRequest``, ``startPause`` / ``stopPause`` (a running action is PAUSED meanwhile),
+``factsheetRequest`` (it publishes its ``factsheet``), and the test hook
+``fleetbidInjectFault`` with the parameter ``fault``:
 
 - ``disconnect``: drop the TCP connection without a DISCONNECT (the broker sends the will),
   then reconnect after the parameter ``seconds`` (default: never);
@@ -27,6 +29,7 @@ import math
 import signal
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +45,11 @@ from fleetbid.contracts.vda5050.topics import HeaderIds, Topics
 log = logging.getLogger("fleetbid.vda5050_sim")
 
 DT = 0.02
+# unique per process, so two simulators of the same serial do not take over each other's
+# MQTT session (the broker drops the older client of a client id)
+CLIENT_TAG = uuid.uuid4().hex[:8]
+LOAD = ("pick", "drop")
+ACTIONS = (*LOAD, "cancelOrder", "stateRequest", "startPause", "stopPause")
 
 
 @dataclass
@@ -124,7 +132,7 @@ class SimVehicle:
 
     def connect(self) -> None:
         c = make_client(
-            f"sim-{self.cfg.manufacturer}-{self.serial}",
+            f"sim-{self.cfg.manufacturer}-{self.serial}-{CLIENT_TAG}",
             self.cfg.user,
             self.cfg.password,
             self.cfg.tls,
@@ -225,10 +233,14 @@ class SimVehicle:
             if self.busy():
                 self._error("orderError", f"still executing order {self.order_id}", refs)
                 return
-            if nodes[0].nodeId != self.last_node:
+            first = nodes[0].nodePosition
+            assert first is not None
+            reach = max(first.allowedDeviationXY or 0.0, 1e-3)
+            if math.hypot(first.x - self.x, first.y - self.y) > reach:  # 6.6.3.1
                 self._error(
                     "noRouteError",
-                    f"first node {nodes[0].nodeId} is not the last node {self.last_node}",
+                    f"first node {nodes[0].nodeId} is not trivially reachable from "
+                    f"({self.x:.2f}, {self.y:.2f})",
                     refs,
                 )
                 return
@@ -279,8 +291,18 @@ class SimVehicle:
             pass
         elif a.actionType == "startPause":
             self.paused = True
+            for ra in self.actions.values():  # a running action pauses with the vehicle
+                if ra.status == "RUNNING":
+                    ra.status = "PAUSED"
+                    ra.until -= time.monotonic()  # the time it has left
         elif a.actionType == "stopPause":
             self.paused = False
+            for ra in self.actions.values():
+                if ra.status == "PAUSED":
+                    ra.status = "RUNNING"
+                    ra.until += time.monotonic()
+        elif a.actionType == "factsheetRequest":
+            self._publish("factsheet", self.factsheet())
         elif a.actionType == "fleetbidInjectFault":
             self._fault(str(params.get("fault", "")), params)
         else:
@@ -441,6 +463,26 @@ class SimVehicle:
             batteryState=m.BatteryState(batteryCharge=round(self.battery, 2), charging=False),
             errors=list(self.errors),
             safetyState=m.SafetyState(eStop="NONE", fieldViolation=False),
+        )
+
+    def factsheet(self) -> m.Factsheet:
+        return m.Factsheet(
+            **self.header("factsheet"),
+            typeSpecification={
+                "seriesName": "fleetbid-sim",
+                "agvKinematic": "OMNI",
+                "agvClass": "CARRIER",
+                "maxLoadMass": 100.0,
+                "localizationTypes": ["NATURAL"],
+                "navigationTypes": ["AUTONOMOUS"],
+            },
+            physicalParameters=m.PhysicalParameters(speedMax=self.cfg.speed),
+            protocolFeatures=m.ProtocolFeatures(
+                agvActions=[
+                    m.AgvAction(actionType=t, actionScopes=["NODE" if t in LOAD else "INSTANT"])
+                    for t in (*ACTIONS, "factsheetRequest")
+                ]
+            ),
         )
 
     def _publish_state(self) -> None:

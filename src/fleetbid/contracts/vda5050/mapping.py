@@ -63,9 +63,9 @@ class NodeMap:
             min(max(round(cy), 0), self.world.height - 1),
         )
 
-    def node_position(self, cell: Cell) -> m.NodePosition:
+    def node_position(self, cell: Cell, deviation: float = 0.1) -> m.NodePosition:
         x, y = self.position(cell)
-        return m.NodePosition(x=x, y=y, mapId=self.map_id, allowedDeviationXy=0.1)
+        return m.NodePosition(x=x, y=y, mapId=self.map_id, allowedDeviationXY=deviation)
 
 
 def load_node_map(path: Path | None) -> NodeMap:
@@ -122,13 +122,15 @@ def build_order(
     end: Cell,
     picked: bool = False,
     version: str = m.VERSION,
+    start_deviation: float = 0.1,
 ) -> m.Order:
     """One transport task as one order, all of it released (base, no horizon).
 
     The vehicle's last node → the start node with a ``pick`` action (HARD) → the end node with
     a ``drop`` action (HARD), through the grid cells between; sequence ids are even for nodes
     and odd for edges. With ``picked`` (the load is already on board) the order goes from the
-    last node to the end node with the drop only."""
+    last node to the end node with the drop only. ``start_deviation``: the first node's
+    allowedDeviationXY (the vehicle must be in its deviation range, VDA 5050 6.6.3.1)."""
     path = grid_path(here, end) if picked else grid_path(here, start) + grid_path(start, end)[1:]
     start_at = -1 if picked else len(grid_path(here, start)) - 1
     param = [m.ActionParameter(key="loadId", value=task_id)]
@@ -159,7 +161,7 @@ def build_order(
                 nodeId=nodes.node_id(cell),
                 sequenceId=2 * i,
                 released=True,
-                nodePosition=nodes.node_position(cell),
+                nodePosition=nodes.node_position(cell, start_deviation if i == 0 else 0.1),
                 actions=actions,
             )
         )

@@ -13,13 +13,15 @@ import json
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError
 
 VERSION = "2.0.0"
+VERSIONS = ("2.0.0", "2.1.0")  # the minor versions fleetbid speaks; a vehicle's header picks
 SUPPORTED_MAJOR = 2
 
 BlockingType = Literal["NONE", "SOFT", "HARD"]
-ActionStatus = Literal["WAITING", "INITIALIZING", "RUNNING", "FINISHED", "FAILED"]
+# PAUSED: an action paused by startPause (VDA 5050 2.0, 6.8.2), absent from the 2.0 schema.
+ActionStatus = Literal["WAITING", "INITIALIZING", "RUNNING", "PAUSED", "FINISHED", "FAILED"]
 OperatingMode = Literal["AUTOMATIC", "SEMIAUTOMATIC", "MANUAL", "SERVICE", "TEACHIN"]
 ConnectionState = Literal["ONLINE", "OFFLINE", "CONNECTIONBROKEN"]
 ErrorLevel = Literal["WARNING", "FATAL"]
@@ -65,7 +67,13 @@ class NodePosition(_Model):
     x: float
     y: float
     theta: float | None = None
-    allowedDeviationXy: float | None = Field(default=None, ge=0)
+    # The standard's spelling (VDA 5050 2.0 text, 2.1 schema); the 2.0 JSON schema's
+    # ``allowedDeviationXy`` is accepted on input.
+    allowedDeviationXY: float | None = Field(
+        default=None,
+        ge=0,
+        validation_alias=AliasChoices("allowedDeviationXY", "allowedDeviationXy"),
+    )
     allowedDeviationTheta: float | None = None
     mapId: str
     mapDescription: str | None = None
@@ -200,7 +208,41 @@ class Visualization(Header):
     velocity: Velocity | None = None
 
 
+class PhysicalParameters(_Model):
+    speedMax: float | None = None
+
+
+class AgvAction(_Model):
+    actionType: str
+    actionScopes: list[str] = Field(default_factory=list)
+
+
+class ProtocolFeatures(_Model):
+    agvActions: list[AgvAction] = Field(default_factory=list)
+
+
+class LoadSpecification(_Model):
+    loadPositions: list[str] | None = None
+    loadSets: list[dict[str, Any]] | None = None
+
+
+class Factsheet(Header):
+    """The parts of a factsheet (VDA 5050 2.0/2.1, 6.17) fleetbid uses; the rest is ignored."""
+
+    typeSpecification: dict[str, Any] | None = None
+    physicalParameters: PhysicalParameters | None = None
+    protocolFeatures: ProtocolFeatures | None = None
+    loadSpecification: LoadSpecification | None = None
+
+    def actions(self) -> frozenset[str] | None:
+        """The actionTypes the vehicle lists (``None``: it lists none, nothing is known)."""
+        if self.protocolFeatures is None or not self.protocolFeatures.agvActions:
+            return None
+        return frozenset(a.actionType for a in self.protocolFeatures.agvActions)
+
+
 TOPIC_MODELS: dict[str, type[Header]] = {
+    "factsheet": Factsheet,
     "order": Order,
     "instantActions": InstantActions,
     "state": State,
@@ -223,6 +265,17 @@ class BadMessage(Exception):
 def dump(msg: BaseModel) -> bytes:
     """The wire form: JSON without ``None`` fields (empty lists the schema requires stay)."""
     return msg.model_dump_json(exclude_none=True).encode()
+
+
+def negotiate(version: str) -> str:
+    """The version fleetbid speaks with a vehicle whose headers carry ``version``: 2.1.0 to a
+    2.1.x vehicle (or a later 2.x), 2.0.0 otherwise."""
+    parts = version.split(".")
+    try:
+        minor = int(parts[1]) if len(parts) > 1 else 0
+    except ValueError:
+        minor = 0
+    return "2.1.0" if minor >= 1 else VERSION
 
 
 def _major_ok(version: object) -> None:

@@ -15,7 +15,16 @@ from pydantic import BaseModel
 from fleetbid.contracts.vda5050 import models as m
 from fleetbid.contracts.vda5050.mapping import NodeMap, build_order
 from fleetbid.contracts.vda5050.topics import HeaderIds, Topics
-from fleetbid.service.vda5050.vehicles import ActiveOrder, Stats, Vehicle
+from fleetbid.service.vda5050.vehicles import (
+    START_DEVIATION_M,
+    ActiveOrder,
+    Stats,
+    Vehicle,
+    error_key,
+)
+
+# Instant actions every vehicle must know (VDA 5050 2.0, 6.8.1), sent whatever its factsheet
+MANDATORY = frozenset({"cancelOrder", "stateRequest"})
 
 
 class VehicleLink:
@@ -37,12 +46,17 @@ class VehicleLink:
         start: tuple[int, int],
         end: tuple[int, int],
         picked: bool,
+        deviation: float = START_DEVIATION_M,
     ) -> None:
-        """Send the vehicle the order for one task and make it the vehicle's active order."""
+        """Send the vehicle the order for one task and make it the vehicle's active order.
+
+        ``deviation``: the first node's allowedDeviationXY, wide enough that the vehicle is in
+        its deviation range (trivially reachable, 6.6.3.1) when it stands between nodes."""
         order_id = f"{task_id}~{uuid.uuid4().hex[:6]}"
+        header_id = self.header_ids.next(v.manufacturer, v.serial, "order")
         order = build_order(
             self.nodes,
-            header_id=self.header_ids.next(v.manufacturer, v.serial, "order"),
+            header_id=header_id,
             manufacturer=v.manufacturer,
             serial=v.serial,
             order_id=order_id,
@@ -51,11 +65,20 @@ class VehicleLink:
             start=start,
             end=end,
             picked=picked,
-            version=self.version,
+            version=v.version,
+            start_deviation=deviation,
         )
-        v.order = ActiveOrder(order_id, task_id, time.perf_counter(), picked=picked)
+        stale = frozenset(error_key(e) for e in v.state.errors) if v.state else frozenset()
+        v.order = ActiveOrder(
+            order_id,
+            task_id,
+            time.perf_counter(),
+            picked=picked,
+            header_id=header_id,
+            stale=stale,
+        )
         self.send_times[order_id] = time.perf_counter()
-        self.publish(v, "order", order, qos=1)
+        self.publish(v, "order", order, qos=0)  # order: QoS 0 (6.2)
         self.stats.orders_sent += 1
 
     def cancel_on_vehicle(self, v: Vehicle, order_id: str) -> None:
@@ -67,11 +90,18 @@ class VehicleLink:
             v.order.cancelled = True
         self.instant(v, "cancelOrder", action_id=action_id)
 
-    def instant(self, v: Vehicle, action_type: str, action_id: str | None = None) -> None:
+    def instant(self, v: Vehicle, action_type: str, action_id: str | None = None) -> bool:
+        """Send one instant action; ``False`` (nothing sent) when the vehicle's factsheet
+        lists its actions and this one is not among them (cancelOrder and stateRequest, which
+        every vehicle must know, are always sent)."""
+        listed = v.factsheet.actions() if v.factsheet is not None else None
+        if listed is not None and action_type not in listed and action_type not in MANDATORY:
+            self.stats.instant_actions_skipped += 1
+            return False
         msg = m.InstantActions(
             headerId=self.header_ids.next(v.manufacturer, v.serial, "instantActions"),
             timestamp=m.timestamp(),
-            version=self.version,
+            version=v.version,
             manufacturer=v.manufacturer,
             serialNumber=v.serial,
             actions=[
@@ -85,6 +115,7 @@ class VehicleLink:
         self.publish(v, "instantActions", msg, qos=1)
         self.stats.instant_actions_sent += 1
         self.stats.instant_actions_by_type[action_type] += 1
+        return True
 
     def publish(self, v: Vehicle, kind: str, msg: BaseModel, qos: int) -> None:
         if self.client is None:

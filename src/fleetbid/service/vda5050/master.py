@@ -25,7 +25,13 @@ Policy (``docs/vda5050.md``):
   stays with the vehicle, marked for an operator (an ``operator`` event), who finishes it with
   ``POST /api/tasks/{id}/progress`` or cancels it; when the vehicle comes back still carrying
   the order, the order goes on;
-- an order the vehicle rejects, or a pick/drop action that FAILS, fails the task.
+- a vehicle whose connection broke (CONNECTIONBROKEN) keeps and fulfils its order (VDA 5050
+  6.2): its tasks stay with it until it is back or ``vda5050_lost_after_s`` has passed;
+- an order the vehicle rejects (an error that references it), or a pick/drop action that
+  FAILS, fails the task; an ``orderUpdateError`` while the order runs rejects an update only; a
+  vehicle that rejects ``MAX_REJECTIONS`` orders in a row is held back until it recovers;
+- each vehicle is spoken to in the VDA 5050 version of its headers (2.0.0 or 2.1.0), and its
+  factsheet (asked for with ``factsheetRequest``) limits the actions it is sent.
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ from fleetbid.service.vda5050.vehicles import (
     ActiveOrder,
     Registry,
     Stats,
+    Throttle,
     Vehicle,
     executing,
 )
@@ -97,6 +104,10 @@ class MasterController:
                         "--vda5050-vehicles", f"expected MANUFACTURER/SERIAL, got {item!r}"
                     )
                 self.allowed.add((man, ser))
+        self.manufacturers: set[str] | None = None
+        if st.vda5050_manufacturers:
+            self.manufacturers = {x.strip() for x in st.vda5050_manufacturers.split(",")} - {""}
+        self.throttle = Throttle(st.vda5050_max_rate)
         self.registry = Registry()
         self.vehicles = self.registry.vehicles
         self.by_robot = self.registry.by_robot
@@ -108,6 +119,7 @@ class MasterController:
             self.topics,
             self.nodes,
             self.allowed,
+            self.manufacturers,
             self.registry,
             self.stats,
             self.link,
@@ -182,6 +194,9 @@ class MasterController:
         log.warning("vda5050: lost the broker (%s); reconnecting", reason)
 
     def _on_message(self, _c: Any, _u: Any, msg: Any) -> None:
+        if not self.throttle.allow(msg.topic):  # a flooding sender: dropped unparsed
+            self.stats.throttled += 1
+            return
         self._inbox.put(("mqtt", msg.topic, bytes(msg.payload)))
 
     # ------------------------------------------------------------------ worker
@@ -226,10 +241,21 @@ class MasterController:
                 self.side.dispatch(v)
         elif isinstance(msg, protocol.Cancel):
             if v.order is not None and v.order.task_id == msg.task:
+                if v.order.picked:
+                    self.side.task_event(
+                        msg.task,
+                        v,
+                        f"task cancelled with its load on vehicle {v.robot_id}: unload it",
+                        kind="operator",
+                    )
                 self.link.cancel_on_vehicle(v, v.order.order_id)
         elif isinstance(msg, protocol.Pause):
             self.link.instant(v, "startPause")
         elif isinstance(msg, protocol.Resume):
+            if v.held_back is not None:  # the operator's word: dispatch it again
+                log.info("vda5050: %s resumed by the operator (%s)", robot_id, v.held_back)
+                v.held_back, v.rejections = None, 0
+                self.side.update_availability(v)
             self.link.instant(v, "stopPause")
         elif isinstance(msg, protocol.Error) and not msg.reregister:
             v.removed = True
@@ -252,6 +278,10 @@ class MasterController:
             "states": self.stats.states,
             "rejected": self.stats.rejected,
             "rejected_by_reason": dict(self.stats.rejected_by_reason),
+            "throttled": self.stats.throttled,
+            "stale": self.stats.stale,
+            "ignored": self.stats.ignored,
+            "instant_actions_skipped": self.stats.instant_actions_skipped,
             "orders_sent": self.stats.orders_sent,
             "instant_actions_sent": self.stats.instant_actions_sent,
             "instant_actions_by_type": dict(self.stats.instant_actions_by_type),
@@ -272,6 +302,8 @@ class MasterController:
                     "why": v.why,
                     "operatingMode": st.operatingMode if st else None,
                     "lastNodeId": st.lastNodeId if st else None,
+                    "version": v.version,
+                    "factsheet": v.factsheet is not None,
                     "orderId": v.order.order_id if v.order else None,
                     "task": v.order.task_id if v.order else None,
                     "accepted": v.order.accepted if v.order else None,
