@@ -156,3 +156,17 @@ def test_ids__robot_agent_refuses_such_an_id() -> None:
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2, done.stderr
     assert len(lines) == 1 and lines[0].startswith("fleetbid: error: --id: "), lines
+
+
+def test_ids__only_dots_are_no_robot_id() -> None:
+    """``.`` and ``..`` are refused over ZeroMQ as the REST schemas refuse them (a dot segment
+    in ``/api/robots/{id}`` is normalised away by clients and proxies)."""
+    from fleetbid.contracts.protocol import valid_id
+
+    assert not valid_id(".") and not valid_id("..") and not valid_id("...")
+    assert valid_id("amr.1") and valid_id(".amr") and valid_id("amr-1")
+    done = subprocess.run(
+        [*fleetbid_cmd(), "robot", "--id", ".."], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().startswith("fleetbid: error: --id: "), done.stderr

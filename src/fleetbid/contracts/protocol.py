@@ -269,8 +269,10 @@ def parse_server_message(frame: bytes) -> Any:
 
 
 def valid_id(text: str) -> bool:
-    """Is ``text`` a robot id the protocol takes: 1 to 64 characters, no control character?"""
-    return 0 < len(text) <= 64 and text.isprintable()
+    """Is ``text`` a robot id the protocol takes: 1 to 64 characters, no control character,
+    not only dots (``.``, ``..``: dot segments in ``/api/robots/{id}``, as the REST schemas
+    refuse them)?"""
+    return 0 < len(text) <= 64 and text.isprintable() and text.strip(".") != ""
 
 
 def shown(value: object, limit: int = 80) -> str:

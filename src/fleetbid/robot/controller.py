@@ -73,7 +73,9 @@ class RobotConfig:
     def __post_init__(self) -> None:
         if not protocol.valid_id(self.id):
             raise ConfigError(
-                "--id", f"must be 1 to 64 characters, none a control character: {shown(self.id)}"
+                "--id",
+                "must be 1 to 64 characters, none a control character, not only dots: "
+                + shown(self.id),
             )
         if self.client_keys is not None and self.server_key is None:
             raise ConfigError("--client-key", "needs --server-key (the server's public key)")
