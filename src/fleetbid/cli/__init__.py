@@ -4,7 +4,8 @@ Exit status: 0 on success, 2 on bad usage or bad input (one line saying what and
 1 on an internal failure (SPEC §8).
 
 The commands live in :mod:`.research` and :mod:`.training` (the simulator and the learner),
-:mod:`.fleet` and :mod:`.tokens` (the running system); :mod:`.common` holds what they share.
+:mod:`.fleet`, :mod:`.tokens` and :mod:`.keys` (the running system), :mod:`.layout` (floor
+layouts: check, convert, list); :mod:`.common` holds what they share.
 None of them imports JAX or the research libraries before a command runs.
 """
 
@@ -20,7 +21,7 @@ import typer
 import typer.main
 from rich.markup import escape
 
-from fleetbid.cli import fleet, keys, research, tokens, training
+from fleetbid.cli import fleet, keys, layout, research, tokens, training
 from fleetbid.cli.common import command
 from fleetbid.cli.server_options import SERVER_OPTIONS
 from fleetbid.contracts.errors import ConfigError
@@ -49,6 +50,7 @@ app.command("vda5050-sim")(fleet.vda5050_sim)
 app.command()(fleet.loadtest)
 app.add_typer(tokens.token_app, name="token")
 app.add_typer(keys.keys_app, name="keys")
+app.add_typer(layout.layout_app, name="layout")
 
 
 def _polish(command: Any) -> None:
