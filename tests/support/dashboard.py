@@ -74,7 +74,7 @@ def _tiny_policy(folder: Path) -> bool:
     return True
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def runs_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two hand-made runs: ``dqn-small`` with every column and a policy, ``partial`` with
     missing columns and blank cells (the CSV is read by column name)."""
@@ -144,7 +144,7 @@ class Demo(DemoProcess):
         self.http.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def demo(tmp_path_factory: pytest.TempPathFactory, runs_dir: Path) -> Iterator[Demo]:
     """``fleetbid demo`` with 6 robots at ten times the TurtleBot3's speed (a step is 0.38 s)."""
     d = Demo(
@@ -170,7 +170,7 @@ def demo(tmp_path_factory: pytest.TempPathFactory, runs_dir: Path) -> Iterator[D
 # ----------------------------------------------------------------------------- the browser
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[Any]:
     if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
         _unavailable(f"{CHROMIUM} is missing")
