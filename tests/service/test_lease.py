@@ -249,3 +249,24 @@ def test_lease__only_the_holder_runs_its_vda5050_master(tmp_path: Path, live_fac
     first.stop()
     wait_until(lambda: second.fleet.lease.held, 5, "the second server to take over")
     wait_until(lambda: second.fleet.vda5050.connected, 10, "its master to connect on take-over")
+
+
+def test_lease__a_server_whose_start_fails_gives_the_lease_back(tmp_path: Path) -> None:
+    """A start that fails after taking the lease (here: a taken broker port) releases it, so the
+    next server dispatches at once instead of standing by until the lease expires."""
+    import socket
+
+    from fleetbid.contracts.errors import ConfigError
+    from support.servers import Live
+
+    db = f"sqlite:///{tmp_path / 'fleet.db'}"
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        with pytest.raises(ConfigError, match="--command-port"):
+            Live(db, command_port=taken.getsockname()[1], lease_ttl_s=60.0)
+    second = Live(db, lease_ttl_s=60.0)
+    try:
+        assert second.fleet.lease.held
+    finally:
+        second.stop()

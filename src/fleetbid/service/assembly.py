@@ -100,26 +100,10 @@ class FleetService(Fleet):
             )
         if threads:
             try:
-                self.brokers.start()
-            except BindError as exc:
-                flag = f"--{exc.broker}-port"
-                raise ConfigError(
-                    flag, f"{exc}: choose another port, or {flag} 0 for any free port"
-                ) from None
-            # Only the dispatcher talks to VDA 5050 vehicles: a standing-by server starts its
-            # master when it takes the lease over (and stops it if it loses the lease), so two
-            # servers on one database never drive one vehicle.
-            if self.vda5050 is not None and self.lease.held:
-                try:
-                    self._follow_lease(True)
-                except ConfigError:
-                    self.brokers.stop()
-                    raise
-            elif self.vda5050 is not None:
-                log.warning("VDA 5050 master: starts when this server takes the dispatcher lease")
-            self.auctioneer.on_lease_change = self._follow_lease
-            self.auctioneer.start()
-            self.audit.start()
+                self._start_threads()
+            except BaseException:  # a start that fails gives the lease back at once
+                self._release_lease()
+                raise
         log.info(
             "fleetbid service: db=%s K=%d N=%d bidder=%s step=%.3fs",
             self.engine.url.render_as_string(hide_password=True),
@@ -128,6 +112,36 @@ class FleetService(Fleet):
             self.bidder_name,
             self.step_s,
         )
+
+    def _start_threads(self) -> None:
+        """Brokers, the VDA 5050 master (on the lease holder), auctioneer, audit writer."""
+        try:
+            self.brokers.start()
+        except BindError as exc:
+            flag = f"--{exc.broker}-port"
+            raise ConfigError(
+                flag, f"{exc}: choose another port, or {flag} 0 for any free port"
+            ) from None
+        # Only the dispatcher talks to VDA 5050 vehicles: a standing-by server starts its
+        # master when it takes the lease over (and stops it if it loses the lease), so two
+        # servers on one database never drive one vehicle.
+        if self.vda5050 is not None and self.lease.held:
+            try:
+                self._follow_lease(True)
+            except ConfigError:
+                self.brokers.stop()
+                raise
+        elif self.vda5050 is not None:
+            log.warning("VDA 5050 master: starts when this server takes the dispatcher lease")
+        self.auctioneer.on_lease_change = self._follow_lease
+        self.auctioneer.start()
+        self.audit.start()
+
+    def _release_lease(self) -> None:
+        try:
+            self.lease.release()  # a standing-by server takes over at once
+        except Exception as exc:  # the database is away: the lease expires by itself
+            log.warning("cannot release the dispatcher lease (%s); it expires by itself", exc)
 
     def _follow_lease(self, held: bool) -> None:
         """Start the VDA 5050 master when this server holds the lease, stop it when not."""
@@ -144,10 +158,7 @@ class FleetService(Fleet):
     def stop(self) -> None:
         self.running = False
         self.auctioneer.stop()
-        try:
-            self.lease.release()  # a standing-by server takes over at once
-        except Exception as exc:  # the database is away: the lease expires by itself
-            log.warning("cannot release the dispatcher lease (%s); it expires by itself", exc)
+        self._release_lease()
         if self.vda5050 is not None and self._master_running:
             self.vda5050.stop()
             self._master_running = False
