@@ -118,9 +118,12 @@ def test_lease__two_servers_only_the_holder_dispatches_the_other_takes_over(
     kind: str, tmp_path: Path, live_factory: Any, spawn_robot: Any, caplog: Any
 ) -> None:
     caplog.set_level(logging.INFO)
+    # A 3 s lease: at 1 s a loaded CI machine once let the holder's renewal run late, the other
+    # server took over (as it should on expiry) and the holder's robot went unheard.
+    ttl = 3.0
     with fresh_database(kind, tmp_path) as db:
-        first = live_factory(db, lease_ttl_s=1.0)
-        second = live_factory(db, lease_ttl_s=1.0)
+        first = live_factory(db, lease_ttl_s=ttl)
+        second = live_factory(db, lease_ttl_s=ttl)
         assert first.fleet.lease.held and not second.fleet.lease.held
         spawn_robot(first.command, "amr-1", 0, (0, 0))
         first.wait_online("amr-1", 40)
@@ -151,7 +154,7 @@ def test_lease__two_servers_only_the_holder_dispatches_the_other_takes_over(
 
         # A third stands by; the second stalls (its loop stops, the lease is not released):
         # the third takes over when the lease expires, and the stalled one's round is refused.
-        third = live_factory(db, lease_ttl_s=1.0)
+        third = live_factory(db, lease_ttl_s=ttl)
         assert not third.fleet.lease.held
         second.fleet.auctioneer.stop()
         wait_until(lambda: third.fleet.lease.held, 10, "the third server to take the lease")
@@ -238,7 +241,7 @@ def test_lease__only_the_holder_runs_its_vda5050_master(tmp_path: Path, live_fac
 
     mqtt_available()
     db = f"sqlite:///{tmp_path / 'fleet.db'}"
-    mqtt = {"mqtt": MQTT, "vda5050_interface": f"lease{uuid.uuid4().hex[:8]}", "lease_ttl_s": 1.0}
+    mqtt = {"mqtt": MQTT, "vda5050_interface": f"lease{uuid.uuid4().hex[:8]}", "lease_ttl_s": 30.0}
     first = live_factory(db, **mqtt)
     second = live_factory(db, **mqtt)
     assert first.fleet.lease.held and not second.fleet.lease.held
