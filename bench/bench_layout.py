@@ -7,6 +7,11 @@ computes ``travel_steps`` at 1 m/s (SciPy Dijkstra from every node); also timed:
 slower speed class, the empty 50 × 40 grid, and single routes on the warm cache. Median and
 worst of the runs go to ``bench/results/layout.json``. Target: all-pairs under 1 s.
 
+Also timed on the same floor: :class:`~fleetbid.core.floor.Floor` (travel, next-hop and
+hop-step tables, what the simulators and the service read), and one ``hungarian`` dispatch round
+(bids + mask + look-ahead auction) with 200 robots × K 20 at random nodes on travel times.
+Target: p99 under 10 ms.
+
 Run: ``.venv/bin/python bench/bench_layout.py [--runs 7]``
 """
 
@@ -24,10 +29,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_result
+from fleetbid.core.dispatchers import dispatch_round, hungarian_bids
+from fleetbid.core.floor import Floor
 from fleetbid.core.layout import UNREACHABLE, Edge, Layout, Node, Station, grid_layout
+from fleetbid.core.types import AuctionView
 
 WIDTH, HEIGHT = 63, 50
 TARGET_S = 1.0
+DISPATCH_TARGET_MS = 10.0
+ROBOTS, SLOTS, ROUNDS = 200, 20, 400
 
 
 def cross_aisle(x: int) -> bool:
@@ -88,6 +98,45 @@ def row(case: str, times: list[float], **extra: object) -> dict[str, object]:
     }
 
 
+def dispatch_times(floor: Floor, rng: np.random.Generator) -> dict[str, object]:
+    """One hungarian round per fresh random state: robots and task starts/ends at random nodes
+    of the floor (positions ``(…, 1)`` node indices), abilities mixed."""
+    n = floor.num_nodes
+    times = []
+    for _ in range(ROUNDS):
+        view = AuctionView(
+            grid=(0, 0),
+            t=10,
+            queue_capacity=0,
+            agent_pos=rng.integers(0, n, size=(ROBOTS, 1)),
+            agent_ability=np.arange(ROBOTS, dtype=np.int64) % 3,
+            agent_held=np.zeros(ROBOTS, dtype=np.int64),
+            agent_eligible=np.ones(ROBOTS, dtype=bool),
+            slot_valid=np.ones(SLOTS, dtype=bool),
+            task_start=rng.integers(0, n, size=(SLOTS, 1)),
+            task_end=rng.integers(0, n, size=(SLOTS, 1)),
+            task_ability=rng.integers(0, 3, size=SLOTS),
+            task_deadline=rng.integers(20, 60, size=SLOTS),
+            task_create=np.zeros(SLOTS, dtype=np.int64),
+            max_steps=1000,
+            floor=floor,
+        )
+        t0 = time.perf_counter()
+        winners = dispatch_round(view, hungarian_bids(view, rng))
+        times.append(time.perf_counter() - t0)
+        assert (winners >= 0).all()
+    ms = np.asarray(times) * 1e3
+    return {
+        "case": "hungarian_200x20",
+        "robots": ROBOTS,
+        "slots": SLOTS,
+        "rounds": ROUNDS,
+        "median_ms": float(np.median(ms)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "worst_ms": float(ms.max()),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=7, help="timed runs per case")
@@ -143,12 +192,30 @@ def main() -> None:
     per_route = (time.perf_counter() - t0) / len(pairs)
     rows.append({"case": "route_warm", "mean_ms": per_route * 1e3, "routes": len(pairs)})
 
+    built = [Layout("b", nodes, edges) for _ in range(args.runs)]
+    it = iter(built)
+    rows.append(
+        row(
+            "floor_tables",
+            timed(lambda: Floor.from_layout(next(it)), args.runs),
+            nodes=n,
+            note="Floor.from_layout: travel + next-hop + hop-step tables, on a built Layout",
+        )
+    )
+    dispatch = dispatch_times(Floor.from_layout(floor), rng)
+    rows.append(dispatch)
+
     for r in rows:
         if "median_s" in r:
             print(f"{r['case']:<28} median {r['median_s']:.3f} s   worst {r['worst_s']:.3f} s")
     print(f"{'route_warm':<28} mean {per_route * 1e3:.3f} ms per route")
+    print(
+        f"{'hungarian_200x20':<28} median {dispatch['median_ms']:.2f} ms   "
+        f"p99 {dispatch['p99_ms']:.2f} ms (target p99 < {DISPATCH_TARGET_MS:g} ms)"
+    )
     main_row = rows[1]
     met = float(main_row["worst_s"]) < TARGET_S  # type: ignore[arg-type]
+    dispatch_met = float(dispatch["p99_ms"]) < DISPATCH_TARGET_MS  # type: ignore[arg-type]
     path = write_result(
         "layout",
         {
@@ -161,6 +228,7 @@ def main() -> None:
             },
             "rows": rows,
             "target": {"all_pairs_1.0_worst_s_below": TARGET_S, "met": met},
+            "dispatch_target": {"hungarian_p99_ms_below": DISPATCH_TARGET_MS, "met": dispatch_met},
             # other work on the machine slows the timings: the 1-minute load when they ended
             "load_average_1m": os.getloadavg()[0],
         },
@@ -168,7 +236,8 @@ def main() -> None:
     print(
         f"all pairs on {n} nodes: median {main_row['median_s']:.3f} s, worst "
         f"{main_row['worst_s']:.3f} s (target < {TARGET_S:g} s: {'met' if met else 'NOT met'})"
-        f" -> {path}"
+        f"; hungarian 200 x 20 p99 {dispatch['p99_ms']:.2f} ms (target < "
+        f"{DISPATCH_TARGET_MS:g} ms: {'met' if dispatch_met else 'NOT met'}) -> {path}"
     )
 
 

@@ -153,6 +153,16 @@ Scenario = Annotated[
     Path | None,
     typer.Option("--scenario", help="Scenario JSON file (SPEC §2) instead of the generator."),
 ]
+LayoutOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--layout",
+        help=(
+            "Floor layout (SPEC §10): grid:WxH, a shipped name (fleetbid layout list) or a "
+            "file (.json, LIF .json, MovingAI .map); default the --width × --height grid."
+        ),
+    ),
+]
 Seed = Annotated[
     int, typer.Option("--seed", min=0, help="Seed; episode e of seed s is fixed by (s, e).")
 ]
@@ -170,6 +180,8 @@ ENV_FLAGS = {
     "grid": "--width/--height",
     "load": "--load",
     "max_steps": "--max-steps",
+    "layout": "--layout",
+    "speed": "--speed",
 }
 
 
@@ -182,10 +194,14 @@ def env_config(
     height: int,
     load: float,
     max_steps: int | None,
+    layout: str | None = None,
 ) -> EnvConfig:
-    """The environment of the research commands; a bad value names its ``--flag``."""
+    """The environment of the research commands; a bad value names its ``--flag`` (a bad
+    layout: ``--layout`` and the element, e.g. ``--layout: edge 'a'→'b': …``)."""
+    from fleetbid.core.layout import LayoutError
+
     try:
-        return EnvConfig(
+        cfg = EnvConfig(
             width=width,
             height=height,
             num_agents=agents,
@@ -194,13 +210,19 @@ def env_config(
             queue=queue,
             load=load,
             max_steps=max_steps,
+            layout=layout,
         )
     except ConfigError as exc:
         raise ConfigError(ENV_FLAGS.get(exc.field, exc.field), exc.reason) from None
+    try:
+        cfg.floor  # noqa: B018 - loads and checks the layout now, not mid-run
+    except LayoutError as exc:
+        raise ConfigError(f"--layout: {exc.field}", exc.reason) from None
+    return cfg
 
 
 #: The options a ``--scenario`` file overrides (its grid, robots and tasks are fixed).
-SCENARIO_FIXES = ("agents", "tasks", "width", "height", "load")
+SCENARIO_FIXES = ("agents", "tasks", "width", "height", "layout", "load")
 
 
 def warn_scenario_overrides(ctx: typer.Context, names: Sequence[str] = SCENARIO_FIXES) -> None:

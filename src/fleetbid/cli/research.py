@@ -15,6 +15,7 @@ from fleetbid.cli.common import (
     Agents,
     Height,
     JsonFlag,
+    LayoutOpt,
     Load,
     Lookahead,
     MaxSteps,
@@ -57,6 +58,7 @@ def evaluate(
     queue: Queue = ENV.queue,
     width: Width = ENV.width,
     height: Height = ENV.height,
+    layout: LayoutOpt = None,
     load: Load = ENV.load,
     max_steps: MaxSteps = None,
     scenario: Scenario = None,
@@ -96,7 +98,7 @@ def evaluate(
     )
 
     names = parse_dispatchers(dispatcher, policy)
-    cfg = env_config(agents, tasks, lookahead, queue, width, height, load, max_steps)
+    cfg = env_config(agents, tasks, lookahead, queue, width, height, load, max_steps, layout)
     if bound_episodes < 0:
         raise ConfigError("--bound-episodes", f"must be >= 0, got {bound_episodes}")
     if bound_time_limit <= 0:
@@ -220,6 +222,7 @@ def bound(
     tasks: Tasks = ENV.num_tasks,
     width: Width = ENV.width,
     height: Height = ENV.height,
+    layout: LayoutOpt = None,
     load: Load = ENV.load,
     scenario: Scenario = None,
     seed: Seed = 1,
@@ -235,15 +238,17 @@ def bound(
         raise ConfigError("--time-limit", f"must be > 0, got {time_limit}")
     if episode < 0:
         raise ConfigError("--episode", f"must be >= 0, got {episode}")
-    cfg = env_config(agents, tasks, 1, 0, width, height, load, None).with_(
-        name=f"{agents}A{tasks}T"
+    cfg = env_config(agents, tasks, 1, 0, width, height, load, None, layout)
+    floor = cfg.floor
+    cfg = cfg.with_(
+        name=f"{agents}A{tasks}T" if floor is None else f"{floor.map_id}_{agents}A{tasks}T"
     )
     inst = load_scenario(scenario)
     if inst is None:
         inst = generate(cfg, seed, episode)
     else:  # the seed and the episode only pick a generated episode
         warn_scenario_overrides(
-            ctx, ("agents", "tasks", "width", "height", "load", "seed", "episode")
+            ctx, ("agents", "tasks", "width", "height", "layout", "load", "seed", "episode")
         )
     err.print(
         f"fleetbid bound: scenario={inst.name} seed={seed} episode={episode} "
@@ -349,6 +354,7 @@ def render(
     queue: Queue = ENV.queue,
     width: Width = ENV.width,
     height: Height = ENV.height,
+    layout: LayoutOpt = None,
     load: Load = ENV.load,
     max_steps: MaxSteps = None,
     scenario: Scenario = None,
@@ -371,7 +377,7 @@ def render(
         raise ConfigError("--fps", f"must be >= 1, got {fps}")
     if episode < 0:
         raise ConfigError("--episode", f"must be >= 0, got {episode}")
-    cfg = env_config(agents, tasks, lookahead, queue, width, height, load, max_steps)
+    cfg = env_config(agents, tasks, lookahead, queue, width, height, load, max_steps, layout)
     inst = load_scenario(scenario)
     if inst is None:
         inst = generate(cfg, seed, episode)

@@ -66,6 +66,8 @@ EPISODE_METRICS: tuple[str, ...] = (
     "completed",
     "steps",
     "truncated",
+    "throughput",
+    "service_time",
 )
 #: ``seed_S/tasks.csv``: one row per task of a finished training episode (report Tables 9–10).
 TASK_COLUMNS = (

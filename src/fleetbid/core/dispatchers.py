@@ -106,9 +106,9 @@ def hungarian_bids(view: AuctionView, rng: np.random.Generator) -> IntArray:
 
 
 def auction_bids(view: AuctionView, rng: np.random.Generator) -> IntArray:
-    """The report's auction with a hand-made bid: ``max(1, 10 - floor(10 d / (W + H - 2)))``."""
-    width, height = view.grid
-    span = max(width + height - 2, 1)
+    """The report's auction with a hand-made bid: ``max(1, 10 - floor(10 d / (W + H - 2)))``
+    (on a layout ``W + H − 2`` is the floor's largest travel time, :attr:`AuctionView.span`)."""
+    span = view.span
     dist = view.distance_to_start()
     level = np.maximum(1, MAX_LEVEL - (MAX_LEVEL * dist) // span)
     return np.where(view.capable(), level, 0).astype(np.int64)

@@ -15,7 +15,7 @@ from fleetbid.core.types import AuctionView
 
 FEATURES: tuple[str, ...] = (
     # agent
-    "agent_x",  # effective position x / (W - 1)
+    "agent_x",  # effective position x / (W - 1) (a layout: scaled by the nodes' bounding box)
     "agent_y",  # effective position y / (H - 1)
     "agent_ability",  # a_j / 2
     "agent_held",  # tasks held / (N + 1)
@@ -26,9 +26,9 @@ FEATURES: tuple[str, ...] = (
     "task_end_x",
     "task_end_y",
     "task_ability",  # r_i / 2
-    "task_slack",  # (deadline - t) / (W + H - 2), clipped to [-1, 4]
-    "dist_to_start",  # d(effective position, start) / (W + H - 2)
-    "dist_start_end",  # d(start, end) / (W + H - 2)
+    "task_slack",  # (deadline - t) / span, clipped to [-1, 4]; span: W + H - 2 (AuctionView.span)
+    "dist_to_start",  # d(effective position, start) / span (travel time on a layout)
+    "dist_start_end",  # d(start, end) / span
     "slot",  # k / max(K - 1, 1)
     # mask
     "masked",  # 1 when the slot is empty or the agent cannot serve the task
@@ -43,33 +43,30 @@ def observe(view: AuctionView) -> npt.NDArray[np.float32]:
 
     A slot the agent cannot serve keeps its task features; only its mask bit is set.
     """
-    width, height = view.grid
     num_agents, num_slots = view.num_agents, view.num_slots
-    sx = float(max(width - 1, 1))
-    sy = float(max(height - 1, 1))
-    span = float(max(width + height - 2, 1))
+    span = float(view.span)
     capable = view.capable()
     valid = view.slot_valid[None, :] & np.ones((num_agents, 1), dtype=bool)
 
     obs = np.zeros((num_agents, num_slots, NUM_FEATURES), dtype=np.float32)
-    pos = view.agent_pos.astype(np.float32)
-    obs[:, :, 0] = (pos[:, 0] / sx)[:, None]
-    obs[:, :, 1] = (pos[:, 1] / sy)[:, None]
+    pos = view.scaled_positions(view.agent_pos).astype(np.float32)
+    obs[:, :, 0] = pos[:, 0][:, None]
+    obs[:, :, 1] = pos[:, 1][:, None]
     obs[:, :, 2] = (view.agent_ability.astype(np.float32) / MAX_ABILITY)[:, None]
     obs[:, :, 3] = (view.agent_held.astype(np.float32) / (view.queue_capacity + 1))[:, None]
     obs[:, :, 4] = np.float32(view.t / max(view.max_steps, 1))
 
-    start = view.task_start.astype(np.float32)
-    end = view.task_end.astype(np.float32)
+    start = view.scaled_positions(view.task_start).astype(np.float32)
+    end = view.scaled_positions(view.task_end).astype(np.float32)
     slack = np.clip((view.task_deadline - view.t) / span, *SLACK_CLIP).astype(np.float32)
     d_start = view.distance_to_start().astype(np.float32) / span
-    d_task = np.abs(view.task_start - view.task_end).sum(axis=-1).astype(np.float32) / span
+    d_task = view.task_length().astype(np.float32) / span
     task = np.stack(
         [
-            start[:, 0] / sx,
-            start[:, 1] / sy,
-            end[:, 0] / sx,
-            end[:, 1] / sy,
+            start[:, 0],
+            start[:, 1],
+            end[:, 0],
+            end[:, 1],
             view.task_ability.astype(np.float32) / MAX_ABILITY,
             slack,
             np.zeros(num_slots, dtype=np.float32),

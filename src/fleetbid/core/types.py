@@ -3,16 +3,23 @@
 ``AuctionView`` is everything a dispatcher may see in one auction round (SPEC §5): the
 eligible agents, the look-ahead set, effective positions, abilities and the clock.
 Multi-agent data are stacked arrays: ``(A, …)`` for agents, ``(K, …)`` for look-ahead slots.
+
+Positions are cells ``(…, 2)`` on the report's grid (``floor`` None: distance is Manhattan)
+and node indices ``(…, 1)`` on a layout (``floor`` given: distance is its travel time, SPEC §10).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from fleetbid.contracts.arrays import BoolArray, IntArray
+
+if TYPE_CHECKING:
+    from fleetbid.core.floor import Floor
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,7 @@ class AuctionView:
     task_deadline: IntArray  # (K,) absolute step
     task_create: IntArray  # (K,)
     max_steps: int = 1  # episode horizon, used to scale the clock in observations
+    floor: Floor | None = None  # the layout's tables; None: the report's grid (SPEC §2)
 
     @property
     def num_agents(self) -> int:
@@ -56,9 +64,38 @@ class AuctionView:
         """``(A, K)``: pairs whose bid can count — eligible agent, valid slot, capable agent."""
         return self.capable() & self.agent_eligible[:, None]
 
+    def distance(self, p: IntArray, q: IntArray) -> IntArray:
+        """``d(p, q)`` of positions broadcast against each other: Manhattan on the grid, the
+        travel time on a layout."""
+        if self.floor is not None:
+            return self.floor.distance(p, q)
+        return np.abs(np.asarray(p) - np.asarray(q)).sum(axis=-1)
+
     def distance_to_start(self) -> IntArray:
-        """``(A, K)`` Manhattan distance from each effective position to each task start."""
-        return np.abs(self.agent_pos[:, None, :] - self.task_start[None, :, :]).sum(axis=-1)
+        """``(A, K)`` distance from each effective position to each task start."""
+        return self.distance(self.agent_pos[:, None, :], self.task_start[None, :, :])
+
+    def task_length(self) -> IntArray:
+        """``(K,)`` distance from each slot's start to its end (0 for empty slots' zeros)."""
+        return self.distance(self.task_start, self.task_end)
+
+    @property
+    def span(self) -> int:
+        """The scale of distances: ``W + H − 2`` on the grid, the floor's largest travel time
+        on a layout (at least 1)."""
+        if self.floor is not None:
+            return self.floor.span
+        width, height = self.grid
+        return max(width + height - 2, 1)
+
+    def scaled_positions(self, pos: IntArray) -> np.ndarray:
+        """Positions as ``(…, 2)`` float coordinates in ``[0, 1]``: ``x / (W − 1)``,
+        ``y / (H − 1)`` on the grid, the bounding box of the floor's nodes on a layout."""
+        if self.floor is not None:
+            return self.floor.scaled_xy(np.asarray(pos)[..., 0])
+        width, height = self.grid
+        scale = np.array([max(width - 1, 1), max(height - 1, 1)], dtype=np.float32)
+        return np.asarray(pos).astype(np.float32) / scale
 
 
 def manhattan(p: npt.ArrayLike, q: npt.ArrayLike) -> IntArray:

@@ -109,7 +109,10 @@ class LowerBound:
     predecessor: IntArray  # (M,) relaxation's predecessor: j < A agent j's cell, A + k task k's end
 
 
-def _manhattan(p: IntArray, q: IntArray) -> IntArray:
+def _distance(inst: Instance, p: IntArray, q: IntArray) -> IntArray:
+    """``d(p, q)``: Manhattan on the grid, the floor's travel time on a layout (SPEC §10)."""
+    if inst.floor is not None:
+        return inst.floor.distance(p, q)
     return np.abs(p - q).sum(axis=-1)
 
 
@@ -145,6 +148,7 @@ def offline_metrics(inst: Instance, travel: int, complete: IntArray) -> dict[str
         complete=complete,
         steps=int(complete.max()) if m else 0,
         truncated=False,
+        loaded=inst.task_lengths(),
     )
 
 
@@ -189,8 +193,8 @@ def evaluate_routes(
                     f"routes[{j}]: agent {j} (ability {inst.agent_ability[j]}) cannot serve "
                     f"task {i} (ability {inst.task_ability[i]})"
                 )
-            empty = int(_manhattan(pos, inst.task_start[i]))
-            loaded = int(_manhattan(inst.task_start[i], inst.task_end[i]))
+            empty = int(_distance(inst, pos, inst.task_start[i]))
+            loaded = int(_distance(inst, inst.task_start[i], inst.task_end[i]))
             pickup[i] = max(t + empty, int(inst.task_create[i]))
             complete[i] = pickup[i] + loaded
             agent[i] = j
@@ -232,8 +236,8 @@ def greedy_routes(inst: Instance, lateness_weight: float = 1.0) -> Routes:
     routes: list[list[int]] = [[] for _ in range(a)]
     for i in range(m):
         start, end = inst.task_start[i], inst.task_end[i]
-        empty = _manhattan(pos, start)  # (A,)
-        complete = np.maximum(free + empty, inst.task_create[i]) + _manhattan(start, end)
+        empty = _distance(inst, pos, start)  # (A,)
+        complete = np.maximum(free + empty, inst.task_create[i]) + _distance(inst, start, end)
         late = np.maximum(complete - inst.task_deadline[i], 0)
         cost = np.where(capable[:, i], empty + lateness_weight * late, np.inf)
         j = int(np.lexsort((np.arange(a), complete, cost))[0])
@@ -249,8 +253,8 @@ def _horizon(inst: Instance) -> int:
     turn needs at most ``max create + (M + 1) (W + H - 2) + sum d(start, end)`` steps (each empty
     leg is at most the grid's diameter); the solver's schedules are no later than that.
     """
-    diameter = inst.width + inst.height - 2
-    loaded = int(_manhattan(inst.task_start, inst.task_end).sum())
+    diameter = inst.width + inst.height - 2 if inst.floor is None else inst.floor.span
+    loaded = int(_distance(inst, inst.task_start, inst.task_end).sum())
     return int(inst.task_create.max()) + (inst.num_tasks + 1) * diameter + loaded + 1
 
 
@@ -347,12 +351,13 @@ def solve_offline(
     order = np.random.default_rng(seed).permutation(m)
     pair_of = np.empty(m, dtype=np.int64)  # task -> k
     pair_of[order] = np.arange(m)
-    starts_ends = np.stack([inst.task_start[order], inst.task_end[order]], axis=1).reshape(-1, 2)
+    c = inst.agent_pos.shape[1]  # 2 coordinates of a cell, 1 of a layout's node
+    starts_ends = np.stack([inst.task_start[order], inst.task_end[order]], axis=1).reshape(-1, c)
     loc = np.concatenate([inst.agent_pos, starts_ends], axis=0)
     n = a + 2 * m + 1
     end_node = n - 1
     dist = np.zeros((n, n), dtype=np.int64)
-    dist[: n - 1, : n - 1] = _manhattan(loc[:, None, :], loc[None, :, :])
+    dist[: n - 1, : n - 1] = _distance(inst, loc[:, None, :], loc[None, :, :])
 
     manager = pywrapcp.RoutingIndexManager(n, a, list(range(a)), [end_node] * a)
     routing = pywrapcp.RoutingModel(manager)
@@ -468,11 +473,11 @@ def lower_bound(inst: Instance, lateness_weight: float = 1.0) -> LowerBound:
         raise ValueError(f"lateness_weight: must be >= 0, got {lateness_weight}")
     m = inst.num_tasks
     capable = _capable(inst)  # (A, M)
-    loaded_legs = _manhattan(inst.task_start, inst.task_end)  # (M,)
+    loaded_legs = _distance(inst, inst.task_start, inst.task_end)  # (M,)
     loaded = int(loaded_legs.sum())
 
-    from_agent = _manhattan(inst.agent_pos[None, :, :], inst.task_start[:, None, :])  # (M, A)
-    from_end = _manhattan(inst.task_end[None, :, :], inst.task_start[:, None, :])  # (M, M)
+    from_agent = _distance(inst, inst.agent_pos[None, :, :], inst.task_start[:, None, :])  # (M, A)
+    from_end = _distance(inst, inst.task_end[None, :, :], inst.task_start[:, None, :])  # (M, M)
     cost = np.concatenate([from_agent, from_end], axis=1).astype(np.float64)
     forbid = np.concatenate([~capable.T, np.eye(m, dtype=bool)], axis=1)
     # Forbidden pairs cost more than any whole assignment of allowed ones, so the optimum uses

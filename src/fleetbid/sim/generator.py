@@ -4,6 +4,10 @@ Episode ``e`` of seed ``s`` is fully determined by ``(s, e)`` (common random num
 initial positions come from the stream ``(s, e, 0)`` and the task set from ``(s, e, 1)``, so
 every dispatcher sees the same episode, and the report preset can keep one task set while
 drawing fresh positions (``task_episode``).
+
+On a layout (SPEC §10) robots start on distinct ``park`` stations (every node when the layout
+has none; shared only when the fleet outnumbers them) and tasks go from a uniform ``pickup``/
+``both`` station to a uniform other ``drop``/``both`` station; the streams are the same.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from typing import Any
 import numpy as np
 
 from fleetbid.contracts.errors import ConfigError
+from fleetbid.core.floor import Floor, floor_of
+from fleetbid.core.layout import UNREACHABLE, LayoutError
 from fleetbid.sim.types import EnvConfig, Instance
 
 POSITION_STREAM = 0
@@ -50,6 +56,9 @@ def generate(
     """Episode ``episode`` of ``seed``; ``task_episode`` (if given) fixes the task set instead."""
     te = episode if task_episode is None else task_episode
     abilities = agent_abilities(cfg, seed)
+    floor = cfg.floor
+    if floor is not None:
+        return _generate_on_floor(cfg, floor, seed, episode, te, abilities)
     pos_rng = np.random.default_rng([seed, episode, POSITION_STREAM])
     cells = cfg.width * cfg.height
     flat = pos_rng.integers(0, cells, size=cfg.num_agents)
@@ -78,6 +87,44 @@ def generate(
         task_deadline=deadline.astype(np.int64),
         task_ability=ability.astype(np.int64),
         name=cfg.run_name,
+    )
+
+
+def _generate_on_floor(
+    cfg: EnvConfig, floor: Floor, seed: int, episode: int, te: int, abilities: np.ndarray
+) -> Instance:
+    pos_rng = np.random.default_rng([seed, episode, POSITION_STREAM])
+    homes = floor.homes
+    spread = homes.size >= cfg.num_agents
+    agent_pos = pos_rng.choice(homes, size=cfg.num_agents, replace=not spread)
+
+    rng = np.random.default_rng([seed, te, TASK_STREAM])
+    m = cfg.num_tasks
+    create = arrival_times(cfg, rng)
+    starts, ends = floor.starts, floor.ends
+    start = starts[rng.integers(0, starts.size, size=m)]
+    end = np.empty(m, dtype=np.int64)
+    for i in range(m):  # uniform over the end stations other than the start
+        others = ends[ends != start[i]]
+        if not others.size:
+            raise LayoutError(f"layout {floor.map_id!r}", "a task needs two distinct stations")
+        end[i] = others[rng.integers(0, others.size)]
+    ability = abilities[rng.integers(0, cfg.num_agents, size=m)]
+    slack = rng.integers(cfg.slack_min, cfg.slack_max + 1, size=m)
+    deadline = create + floor.travel[start, end] + slack
+    return Instance(
+        width=0,
+        height=0,
+        agent_pos=agent_pos.astype(np.int64).reshape(-1, 1),
+        agent_ability=abilities.copy(),
+        task_id=np.arange(m, dtype=np.int64),
+        task_start=start.reshape(-1, 1),
+        task_end=end.reshape(-1, 1),
+        task_create=create,
+        task_deadline=deadline.astype(np.int64),
+        task_ability=ability.astype(np.int64),
+        name=cfg.run_name,
+        floor=floor,
     )
 
 
@@ -114,6 +161,8 @@ def instance_from_scenario(data: Any, name: str = "scenario") -> Instance:
     """
     if not isinstance(data, Mapping):
         raise ConfigError("scenario", "expected a JSON object with grid, agents and tasks")
+    if "layout" in data:
+        return _layout_scenario(data, name)
     grid = _field(data, "grid", "scenario")
     if not isinstance(grid, Sequence) or isinstance(grid, str) or len(grid) != 2:
         raise ConfigError("grid", f"expected [W, H], got {json.dumps(grid)[:80]}")
@@ -183,6 +232,116 @@ def instance_from_scenario(data: Any, name: str = "scenario") -> Instance:
     )
 
 
+def _node(value: Any, where: str, floor: Floor) -> int:
+    """A node given by station name or node id (a station name wins where both match)."""
+    if not isinstance(value, str) or not value:
+        raise ConfigError(
+            where, f"expected a station name or node id, got {json.dumps(value)[:80]}"
+        )
+    layout = floor.layout
+    if value in layout.stations:
+        return layout.stations[value]
+    if value in layout.index:
+        return layout.index[value]
+    raise ConfigError(where, f"no station or node {value!r} on layout {floor.map_id!r}")
+
+
+def _layout_scenario(data: Mapping[str, Any], name: str) -> Instance:
+    """SPEC §10's scenario form: ``{"layout": …, "speed": v, "agents": [{"node", "ability"}],
+    "tasks": [{"id", "start", "end", …}]}`` with nodes by station name or node id."""
+    spec = data["layout"]
+    if not isinstance(spec, str) or not spec:
+        raise ConfigError("layout", f"expected a layout name or file, got {json.dumps(spec)[:80]}")
+    speed = data.get("speed", 1.0)
+    if isinstance(speed, bool) or not isinstance(speed, (int, float)) or not speed > 0:
+        raise ConfigError("speed", f"must be a positive number of m/s, got {json.dumps(speed)}")
+    if spec.startswith("grid:"):
+        raise ConfigError("layout", 'a grid scenario gives "grid": [W, H] and cells [x, y]')
+    try:
+        floor = floor_of(spec, float(speed))
+    except LayoutError as exc:
+        raise ConfigError(f"layout: {exc.field}", exc.reason) from None
+    agents = _field(data, "agents", "scenario")
+    if not isinstance(agents, Sequence) or isinstance(agents, str) or not agents:
+        raise ConfigError("agents", "expected a non-empty list")
+    pos, abil = [], []
+    for j, agent in enumerate(agents):
+        where = f"agents[{j}]"
+        if not isinstance(agent, Mapping):
+            raise ConfigError(where, "expected an object with node and ability")
+        pos.append(_node(_field(agent, "node", where), f"{where}.node", floor))
+        a = _int(_field(agent, "ability", where), f"{where}.ability")
+        if a not in (0, 1, 2):
+            raise ConfigError(f"{where}.ability", f"must be 0, 1 or 2, got {a}")
+        abil.append(a)
+    tasks = _field(data, "tasks", "scenario")
+    if not isinstance(tasks, Sequence) or isinstance(tasks, str) or not tasks:
+        raise ConfigError("tasks", "expected a non-empty list")
+    top = max(abil)
+    seen: dict[int, int] = {}
+    rows = []
+    travel = floor.travel
+    for i, task in enumerate(tasks):
+        where = f"tasks[{i}]"
+        if not isinstance(task, Mapping):
+            raise ConfigError(where, "expected an object")
+        tid = _int(_field(task, "id", where), f"{where}.id")
+        if tid in seen:
+            raise ConfigError(f"{where}.id", f"duplicate id {tid} (also tasks[{seen[tid]}])")
+        seen[tid] = i
+        start = _node(_field(task, "start", where), f"{where}.start", floor)
+        end = _node(_field(task, "end", where), f"{where}.end", floor)
+        if start == end:
+            raise ConfigError(f"{where}.end", f"equals start {task['start']!r}")
+        for key, node, allowed, kinds in (
+            ("start", start, floor.starts, "a pickup"),
+            ("end", end, floor.ends, "a drop"),
+        ):
+            if not np.isin(node, allowed):
+                raise ConfigError(
+                    f"{where}.{key}", f"{task[key]!r} is not {kinds} (or both) station"
+                )
+        if travel[start, end] >= UNREACHABLE:
+            raise ConfigError(f"{where}.end", f"no route leads from {task['start']!r} to it")
+        for j, p in enumerate(pos):
+            if travel[p, start] >= UNREACHABLE:
+                raise ConfigError(
+                    f"{where}.start", f"agents[{j}] has no route to {task['start']!r}"
+                )
+        create = _int(_field(task, "create", where), f"{where}.create")
+        if create < 0:
+            raise ConfigError(f"{where}.create", f"negative time {create}")
+        deadline = _int(_field(task, "deadline", where), f"{where}.deadline")
+        if deadline < create:
+            raise ConfigError(f"{where}.deadline", f"{deadline} is before create {create}")
+        ability = _int(task.get("ability", 0), f"{where}.ability")
+        if ability < 0 or ability > top:
+            raise ConfigError(
+                f"{where}.ability", f"no agent has ability {ability} (highest is {top})"
+            )
+        rows.append((create, tid, start, end, deadline, ability))
+    ends = sorted({r[3] for r in rows})
+    starts = sorted({r[2] for r in rows})
+    for e in ends:  # a robot that delivered there must reach every other task's start
+        if (travel[e, starts] >= UNREACHABLE).any():
+            raise ConfigError("tasks", f"no route from end {floor.layout.nodes[e].id!r} to a start")
+    rows.sort(key=lambda r: (r[0], r[1]))
+    return Instance(
+        width=0,
+        height=0,
+        agent_pos=np.asarray(pos, dtype=np.int64).reshape(-1, 1),
+        agent_ability=np.asarray(abil, dtype=np.int64),
+        task_id=np.asarray([r[1] for r in rows], dtype=np.int64),
+        task_start=np.asarray([r[2] for r in rows], dtype=np.int64).reshape(-1, 1),
+        task_end=np.asarray([r[3] for r in rows], dtype=np.int64).reshape(-1, 1),
+        task_create=np.asarray([r[0] for r in rows], dtype=np.int64),
+        task_deadline=np.asarray([r[4] for r in rows], dtype=np.int64),
+        task_ability=np.asarray([r[5] for r in rows], dtype=np.int64),
+        name=name,
+        floor=floor,
+    )
+
+
 def load_scenario(path: str | Path) -> Instance:
     """Read and validate a scenario JSON file."""
     p = Path(path)
@@ -210,6 +369,18 @@ def scenario_config(
     inst: Instance, lookahead: int, queue: int, max_steps: int | None = None
 ) -> EnvConfig:
     """An ``EnvConfig`` matching a scenario's sizes (for horizons and names)."""
+    if inst.floor is not None:
+        return EnvConfig(
+            layout=inst.floor.source,
+            speed=inst.floor.speed,
+            num_agents=inst.num_agents,
+            num_tasks=inst.num_tasks,
+            lookahead=lookahead,
+            queue=queue,
+            abilities=tuple(int(a) for a in inst.agent_ability),
+            max_steps=max_steps,
+            name=inst.name,
+        )
     return EnvConfig(
         width=inst.width,
         height=inst.height,

@@ -27,10 +27,15 @@ def episode_metrics(
     complete: npt.ArrayLike,
     steps: int,
     truncated: bool,
+    loaded: npt.ArrayLike | None = None,
 ) -> dict[str, float]:
-    """SPEC §4 over the completed tasks ``C`` (``complete >= 0``).
+    """SPEC §4 (and §10's ``throughput``, ``service_time``) over the completed tasks ``C``
+    (``complete >= 0``).
 
-    Means over an empty ``C`` are NaN; ``norm_distance`` is NaN when ``C`` is empty.
+    ``loaded`` is each task's ``d(start, end)``; None: the Manhattan distance of the cells
+    ``start`` and ``end`` (the report's grid). Means over an empty ``C`` are NaN;
+    ``norm_distance`` is NaN when ``C`` is empty; ``throughput`` is tasks completed per 1000
+    steps (0 for an episode of no steps).
     """
     complete_a = np.asarray(complete, dtype=np.int64)
     done = complete_a >= 0
@@ -39,7 +44,10 @@ def episode_metrics(
     dl = np.asarray(deadline, dtype=np.int64)[done]
     cr = np.asarray(create, dtype=np.int64)[done]
     asg = np.asarray(assign, dtype=np.int64)[done]
-    loaded = np.abs(np.asarray(start)[done] - np.asarray(end)[done]).sum(axis=-1)
+    if loaded is None:
+        legs = np.abs(np.asarray(start)[done] - np.asarray(end)[done]).sum(axis=-1)
+    else:
+        legs = np.asarray(loaded, dtype=np.int64)[done]
     delay = c - dl
     lead = c - cr
 
@@ -55,11 +63,13 @@ def episode_metrics(
         "leadtime_mean": mean(lead),
         "leadtime_sum": float(lead.sum()),
         "wait_mean": mean(asg - cr),
-        "norm_distance": float(distance / loaded.sum()) if n and loaded.sum() > 0 else math.nan,
+        "norm_distance": float(distance / legs.sum()) if n and legs.sum() > 0 else math.nan,
         "makespan": float(c.max()) if n else math.nan,
         "completed": float(n),
         "steps": float(steps),
         "truncated": float(bool(truncated)),
+        "throughput": 1000.0 * n / steps if steps > 0 else 0.0,
+        "service_time": mean(lead),
     }
 
 
@@ -77,6 +87,7 @@ def reference_metrics(sim: ReferenceSim) -> dict[str, float]:
         complete=[t.complete for t in tasks],
         steps=sim.t,
         truncated=sim.truncated,
+        loaded=sim.loaded_lengths(),
     )
 
 

@@ -8,6 +8,12 @@ This class performs the *arrival* of step ``t`` at the end of the previous step 
 ``__init__`` for ``t = 0``), so that between two calls of :meth:`ReferenceSim.step` the state
 is exactly what the dispatch of the coming step sees (:meth:`ReferenceSim.view`). Nothing
 observable changes: no decision happens between arrival and dispatch.
+
+On a layout (SPEC §10, traffic off) positions are node indices kept as 1-tuples ``(node,)``,
+and a move is one step along the route: a robot on a node takes the route's next edge
+(:attr:`Floor.next_hop`) and stays on it for its :attr:`Floor.hop_steps` steps, reaching the
+next node at the last of them; pickup and completion happen on reaching the target node. On
+``grid:*`` every edge takes one step and the route is §3's x-then-y path, so both worlds agree.
 """
 
 from __future__ import annotations
@@ -36,8 +42,8 @@ class TaskRecord:
 
     index: int  # position in queue order (internal)
     id: int
-    start: tuple[int, int]
-    end: tuple[int, int]
+    start: tuple[int, ...]  # a cell (x, y); a node (n,) on a layout
+    end: tuple[int, ...]
     create: int
     deadline: int
     ability: int
@@ -45,17 +51,19 @@ class TaskRecord:
     pickup: int = UNSET
     complete: int = UNSET
     agent: int = UNSET  # the winner
-    agent_pos: tuple[int, int] | None = None  # the winner's cell at assignment (report Table 9)
+    agent_pos: tuple[int, ...] | None = None  # the winner's cell at assignment (report Table 9)
 
 
 @dataclass
 class AgentRecord:
-    pos: tuple[int, int]
+    pos: tuple[int, ...]  # a cell; on a layout the last node reached
     ability: int
     current: int | None = None  # task index
     loaded: bool = False  # heading for the end cell (picked up)
     queue: list[int] = field(default_factory=list)  # individual queue, task indices
     distance: int = 0
+    next: int = -1  # on a layout: the node at the end of the edge it is on (-1: on a node)
+    left: int = 0  # on a layout: steps left to reach ``next``
 
     def held(self) -> int:
         return (self.current is not None) + len(self.queue)
@@ -81,6 +89,7 @@ class ReferenceSim:
         if queue < 0:
             raise ValueError(f"queue: N must be >= 0, got {queue}")
         self.inst = inst
+        self.floor = inst.floor
         self.K = lookahead
         self.N = queue
         self.max_steps = max_steps
@@ -89,8 +98,8 @@ class ReferenceSim:
             TaskRecord(
                 index=i,
                 id=int(inst.task_id[i]),
-                start=(int(inst.task_start[i, 0]), int(inst.task_start[i, 1])),
-                end=(int(inst.task_end[i, 0]), int(inst.task_end[i, 1])),
+                start=tuple(int(v) for v in inst.task_start[i]),
+                end=tuple(int(v) for v in inst.task_end[i]),
                 create=int(inst.task_create[i]),
                 deadline=int(inst.task_deadline[i]),
                 ability=int(inst.task_ability[i]),
@@ -98,7 +107,7 @@ class ReferenceSim:
             for i in range(inst.num_tasks)
         ]
         self.agents = [
-            AgentRecord(pos=(int(p[0]), int(p[1])), ability=int(a))
+            AgentRecord(pos=tuple(int(v) for v in p), ability=int(a))
             for p, a in zip(inst.agent_pos, inst.agent_ability, strict=True)
         ]
         self.queue: list[int] = []  # global queue, task indices in queue order
@@ -123,7 +132,7 @@ class ReferenceSim:
     def done(self) -> bool:
         return self.terminated or self.truncated
 
-    def effective_position(self, j: int) -> tuple[int, int]:
+    def effective_position(self, j: int) -> tuple[int, ...]:
         """End cell of the last task agent ``j`` holds, or its own cell if it holds none."""
         agent = self.agents[j]
         if agent.queue:
@@ -142,9 +151,10 @@ class ReferenceSim:
         """What the coming dispatch round sees (SPEC §5)."""
         slots = self.lookahead_set()
         k = self.K
+        c = self.inst.agent_pos.shape[1]  # 2 coordinates of a cell, 1 of a node
         valid = np.zeros(k, dtype=bool)
-        start = np.zeros((k, 2), dtype=np.int64)
-        end = np.zeros((k, 2), dtype=np.int64)
+        start = np.zeros((k, c), dtype=np.int64)
+        end = np.zeros((k, c), dtype=np.int64)
         ability = np.zeros(k, dtype=np.int64)
         deadline = np.zeros(k, dtype=np.int64)
         create = np.zeros(k, dtype=np.int64)
@@ -163,7 +173,7 @@ class ReferenceSim:
             queue_capacity=self.N,
             agent_pos=np.asarray(
                 [self.effective_position(j) for j in range(num_agents)], dtype=np.int64
-            ).reshape(-1, 2),
+            ).reshape(-1, c),
             agent_ability=np.asarray([a.ability for a in self.agents], dtype=np.int64),
             agent_held=np.asarray([a.held() for a in self.agents], dtype=np.int64),
             agent_eligible=np.asarray([self.eligible(j) for j in range(num_agents)], dtype=bool),
@@ -174,6 +184,7 @@ class ReferenceSim:
             task_deadline=deadline,
             task_create=create,
             max_steps=self.max_steps,
+            floor=self.floor,
         )
 
     # ------------------------------------------------------------------ the step of §3
@@ -221,7 +232,7 @@ class ReferenceSim:
                 continue
             task = self.tasks[agent.current]
             target = task.end if agent.loaded else task.start
-            agent.pos = step_toward(agent.pos, target)
+            agent.pos = self._advance(agent, target)
             agent.distance += 1
             reward[j] += MOVE_COST
             if agent.pos != target:
@@ -238,6 +249,25 @@ class ReferenceSim:
                 agent.current = None
                 agent.loaded = False
                 self.completed += 1
+
+    def _advance(self, agent: AgentRecord, target: tuple[int, ...]) -> tuple[int, ...]:
+        """Where one move takes ``agent`` toward ``target``: the next cell (x, then y) on the
+        grid; on a layout one step along the route's edge, its node only once reached."""
+        if self.floor is None:
+            return step_toward(agent.pos, target)  # type: ignore[arg-type]
+        if agent.left == 0:  # on a node: take the route's next edge
+            u, q = agent.pos[0], target[0]
+            agent.next = int(self.floor.next_hop[u, q])
+            agent.left = int(self.floor.hop_steps[u, q])
+        agent.left -= 1
+        if agent.left > 0:
+            return agent.pos
+        reached, agent.next = agent.next, -1
+        return (reached,)
+
+    def loaded_lengths(self) -> list[int]:
+        """Each task's ``d(start, end)`` (Manhattan on the grid, travel time on a layout)."""
+        return [int(v) for v in self.inst.task_lengths()]
 
     def step(self, bids: IntArray) -> np.ndarray:
         """Dispatch, start and move with ``bids`` (``A x K`` levels); returns the step's rewards."""

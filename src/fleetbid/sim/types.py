@@ -4,15 +4,26 @@
 parameters); ``Instance`` is one fully determined episode: the grid, the agents' initial
 positions and abilities, and every task with its release time and deadline. Instances come
 from :mod:`fleetbid.sim.generator` (seeded) or from a scenario file.
+
+Two worlds (SPEC §10): the report's empty grid (``layout`` None or ``grid:WxH``: positions are
+cells ``(…, 2)``, distance is Manhattan) and a floor layout (positions are node indices
+``(…, 1)`` and distance is the travel time of :class:`~fleetbid.core.floor.Floor`).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field, replace
+
+import numpy as np
 
 from fleetbid.contracts.arrays import IntArray
 from fleetbid.contracts.errors import ConfigError
+from fleetbid.core.floor import Floor, floor_of
+from fleetbid.core.layout import UNREACHABLE
+
+_GRID = re.compile(r"grid:(\d+)x(\d+)")
 
 
 def mean_manhattan(width: int, height: int) -> float:
@@ -23,6 +34,18 @@ def mean_manhattan(width: int, height: int) -> float:
 def mean_service_steps(width: int, height: int) -> float:
     """``s̄ = 2 E[d]``: mean empty leg plus mean loaded leg (≈ 13.2 on 10 x 10)."""
     return 2.0 * mean_manhattan(width, height)
+
+
+def floor_service_steps(floor: Floor) -> float:
+    """``s̄`` on a layout: the mean loaded leg ``d(start, end)`` over (start, end) station
+    pairs plus the mean empty leg ``d(end, start)`` from a drop to the next pickup (pairs of
+    distinct nodes; SPEC §2's ``2 E[d]`` where starts and ends are every cell)."""
+    out = 0.0
+    for a, b in ((floor.starts, floor.ends), (floor.ends, floor.starts)):
+        d = floor.travel[np.ix_(a, b)].astype(np.float64)
+        keep = (a[:, None] != b[None, :]) & (d < UNREACHABLE)
+        out += float(d[keep].mean()) if keep.any() else 0.0
+    return out
 
 
 @dataclass(frozen=True)
@@ -43,8 +66,22 @@ class EnvConfig:
     slack_max: int = 35
     max_steps: int | None = None  # None: 100 + 4 ceil(M s̄ / A)
     name: str | None = field(default=None, compare=False)
+    layout: str | None = None  # a layout name or file (SPEC §10); None: the W x H grid
+    speed: float = 1.0  # robot speed [m/s] on a layout (edges' max_speed may slow it)
 
     def __post_init__(self) -> None:
+        if self.layout is not None:
+            if not isinstance(self.layout, str) or not self.layout:
+                raise ConfigError("layout", f"expected a layout name or file, got {self.layout!r}")
+            m = _GRID.fullmatch(self.layout)
+            if m is not None:  # grid:WxH is the report's world itself, bit for bit
+                object.__setattr__(self, "width", int(m.group(1)))
+                object.__setattr__(self, "height", int(m.group(2)))
+                object.__setattr__(self, "layout", None)
+        if isinstance(self.speed, bool) or not isinstance(self.speed, (int, float)):
+            raise ConfigError("speed", f"must be a number of m/s, got {self.speed!r}")
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise ConfigError("speed", f"must be > 0 m/s, got {self.speed}")
         checks: list[tuple[str, bool, str]] = [
             ("grid", self.width >= 1 and self.height >= 1, "width and height must be >= 1"),
             ("grid", self.width * self.height >= 2, "needs at least 2 cells"),
@@ -97,7 +134,17 @@ class EnvConfig:
         return (self.width, self.height)
 
     @property
+    def floor(self) -> Floor | None:
+        """The layout's tables (cached per name and speed); None on the report's grid."""
+        if self.layout is None:
+            return None
+        return floor_of(self.layout, self.speed)
+
+    @property
     def service_steps(self) -> float:
+        floor = self.floor
+        if floor is not None:
+            return floor_service_steps(floor)
         return mean_service_steps(self.width, self.height)
 
     @property
@@ -125,7 +172,9 @@ class EnvConfig:
         """SPEC §7 name, e.g. ``4A20T_K5_N0``."""
         if self.name:
             return self.name
-        return f"{self.num_agents}A{self.num_tasks}T_K{self.lookahead}_N{self.queue}"
+        name = f"{self.num_agents}A{self.num_tasks}T_K{self.lookahead}_N{self.queue}"
+        floor = self.floor
+        return name if floor is None else f"{floor.map_id}_{name}"
 
     def with_(self, **changes: object) -> EnvConfig:
         return replace(self, **changes)  # type: ignore[arg-type]
@@ -133,19 +182,23 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class Instance:
-    """One fully determined episode. Tasks are stored in queue order (create, then id)."""
+    """One fully determined episode. Tasks are stored in queue order (create, then id).
+
+    On a layout (``floor`` given) positions are node indices ``(…, 1)`` and ``width``,
+    ``height`` are 0."""
 
     width: int
     height: int
-    agent_pos: IntArray  # (A, 2) initial cells
+    agent_pos: IntArray  # (A, 2) initial cells; (A, 1) nodes on a layout
     agent_ability: IntArray  # (A,)
     task_id: IntArray  # (M,) external ids
-    task_start: IntArray  # (M, 2)
-    task_end: IntArray  # (M, 2)
+    task_start: IntArray  # (M, 2); (M, 1) on a layout
+    task_end: IntArray  # (M, 2); (M, 1) on a layout
     task_create: IntArray  # (M,)
     task_deadline: IntArray  # (M,)
     task_ability: IntArray  # (M,)
     name: str = "instance"
+    floor: Floor | None = field(default=None, compare=False, repr=False)
 
     @property
     def num_agents(self) -> int:
@@ -159,8 +212,36 @@ class Instance:
     def grid(self) -> tuple[int, int]:
         return (self.width, self.height)
 
+    def task_lengths(self) -> IntArray:
+        """``(M,)`` ``d(start, end)`` of every task (Manhattan, or travel time on a layout)."""
+        if self.floor is not None:
+            return self.floor.distance(self.task_start, self.task_end).astype(np.int64)
+        return np.abs(self.task_start - self.task_end).sum(axis=-1)
+
     def to_scenario(self) -> dict[str, object]:
-        """The scenario-file form of SPEC §2 (JSON-ready)."""
+        """The scenario-file form of SPEC §2 (JSON-ready); on a layout, SPEC §10's form with
+        ``layout`` and node ids."""
+        if self.floor is not None:
+            nodes = self.floor.layout.nodes
+            return {
+                "layout": self.floor.source,
+                "speed": self.floor.speed,
+                "agents": [
+                    {"node": nodes[int(p[0])].id, "ability": int(a)}
+                    for p, a in zip(self.agent_pos, self.agent_ability, strict=True)
+                ],
+                "tasks": [
+                    {
+                        "id": int(self.task_id[i]),
+                        "start": nodes[int(self.task_start[i, 0])].id,
+                        "end": nodes[int(self.task_end[i, 0])].id,
+                        "create": int(self.task_create[i]),
+                        "deadline": int(self.task_deadline[i]),
+                        "ability": int(self.task_ability[i]),
+                    }
+                    for i in range(self.num_tasks)
+                ],
+            }
         return {
             "grid": [self.width, self.height],
             "agents": [

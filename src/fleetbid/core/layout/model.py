@@ -413,6 +413,14 @@ class Layout:
             seen.setdefault(int(self._dst[k]), None)
         return list(seen)
 
+    @property
+    def components(self) -> np.ndarray:
+        """Each node's strongly connected component label (nodes that reach each other share
+        one), read-only."""
+        out = self._components.view()
+        out.setflags(write=False)
+        return out
+
     def strongly_connected(self, nodes: np.ndarray | Sequence[int] | None = None) -> bool:
         """Whether every node of ``nodes`` (default: all) can reach every other."""
         at = np.arange(len(self.nodes)) if nodes is None else np.asarray(nodes, dtype=np.int64)
