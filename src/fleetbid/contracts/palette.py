@@ -6,6 +6,8 @@ which ``static/common.js`` turns into CSS variables) — so a dispatcher has the
 everywhere. Dispatcher colours are the Okabe–Ito colour-blind-safe set; ability colours are
 matplotlib's ``tab:blue``, ``tab:green`` and ``tab:purple``; task colours mark a task's
 status on the viewer's and the dashboard's map (queued grey, assigned orange, picked up red).
+Station and lane colours draw floor layouts (SPEC §10): the viewer's floor plan, the docs'
+layout pictures and the dashboard's map; they stay clear of the ability and task colours.
 """
 
 from __future__ import annotations
@@ -40,6 +42,26 @@ TASK_COLORS: dict[str, str] = {
     "completed": "#6b7785",
     "cancelled": "#b0b7c0",
     "failed": "#000000",
+}
+
+
+#: Station kind → hex colour (SPEC §10 kinds; matplotlib's tab10 and Okabe–Ito yellow, none an
+#: ability or a task colour): pickup cyan, drop brown, both pink, charger yellow, park olive.
+STATION_COLORS: dict[str, str] = {
+    "pickup": "#17becf",
+    "drop": "#8c564b",
+    "both": "#e377c2",
+    "charger": "#f0e442",
+    "park": "#bcbd22",
+}
+
+#: The rest of a layout picture: two-way lanes, one-way lanes (and their arrows), plain
+#: nodes, and what robots cannot cross (rack rows, blocked cells of a grid map).
+LAYOUT_COLORS: dict[str, str] = {
+    "two_way": "#b5b5b5",
+    "one_way": "#6f94bd",
+    "node": "#5a5a5a",
+    "obstacle": "#e3e3e3",
 }
 
 
@@ -86,4 +108,6 @@ def palette_json() -> dict[str, Any]:
         "other": OTHER_COLOR,
         "abilities": list(ABILITY_COLORS),
         "tasks": dict(TASK_COLORS),
+        "stations": dict(STATION_COLORS),
+        "layout": dict(LAYOUT_COLORS),
     }

@@ -16,6 +16,11 @@ A frame shows the state between two steps, i.e. what the coming dispatch round s
 Colours come from :mod:`fleetbid.contracts.palette`, the palette the comparison figure and
 the dashboard use too (ability, task status and dispatcher colours).
 
+On a floor layout (SPEC §10, ``inst.floor``) the frame is the layout's plan instead of the grid
+— lanes, one-way arrows, stations by kind — with robots on their node or part-way along their
+edge and routes through the layout: :class:`~fleetbid.sim.floorplan.LayoutViewer`, which
+:class:`FleetViewer` hands such an instance to.
+
 :class:`FleetViewer` keeps one figure and updates its artists frame after frame;
 :func:`render_episode` runs a classical dispatcher and writes an animated GIF and a PNG.
 """
@@ -42,6 +47,7 @@ from fleetbid.contracts.palette import (
     dispatcher_color,
 )
 from fleetbid.core.dispatchers import get_dispatcher
+from fleetbid.sim.floorplan import PLAN_KEY_COLORS, LayoutViewer
 from fleetbid.sim.generator import scenario_config
 from fleetbid.sim.metrics import reference_metrics
 from fleetbid.sim.reference import ReferenceSim
@@ -70,7 +76,7 @@ RANDOM_STREAM = 3  # rng stream of the random dispatcher: default_rng([seed, epi
 Points = npt.NDArray[np.float64]
 
 
-def _points(cells: Sequence[tuple[int, int]]) -> Points:
+def _points(cells: Sequence[tuple[int, ...]]) -> Points:
     return np.asarray(cells, dtype=np.float64).reshape(-1, 2)
 
 
@@ -83,12 +89,26 @@ class FleetViewer:
     """One reusable Agg figure for episodes on a ``W × H`` grid with ``A`` robots.
 
     ``draw(sim)`` returns the frame as a ``(size_px, size_px, 3)`` uint8 array; ``dispatcher``
-    (a name) is written at the top right in its palette colour.
+    (a name) is written at the top right in its palette colour. On a layout (``inst.floor``)
+    it draws with a :class:`~fleetbid.sim.floorplan.LayoutViewer` (``self.floorplan``), whose
+    frame is ``size_px`` high and as wide as the layout needs.
     """
 
     def __init__(
         self, inst: Instance, size_px: int = FRAME_PX, dispatcher: str | None = None
     ) -> None:
+        self.floorplan: LayoutViewer | None = None
+        self.key_colors: tuple[str, ...] = KEY_COLORS  # the colours a GIF keeps exactly
+        if inst.floor is not None:
+            self.floorplan = LayoutViewer(inst, size_px, dispatcher)
+            self.fig, self.canvas, self.ax = (
+                self.floorplan.fig,
+                self.floorplan.canvas,
+                self.floorplan.ax,
+            )
+            self.num_agents = inst.num_agents
+            self.key_colors = KEY_COLORS + PLAN_KEY_COLORS
+            return
         self.width, self.height = inst.grid
         self.num_agents = inst.num_agents
         self.size_px = size_px
@@ -220,19 +240,25 @@ class FleetViewer:
 
     def draw(self, sim: ReferenceSim) -> npt.NDArray[np.uint8]:
         """Update the artists to ``sim``'s state and return the frame."""
-        if sim.inst.grid != (self.width, self.height) or len(sim.agents) != self.num_agents:
+        if self.floorplan is not None:
+            return self.floorplan.draw(sim)
+        if (
+            sim.floor is not None
+            or sim.inst.grid != (self.width, self.height)
+            or len(sim.agents) != self.num_agents
+        ):
             raise ValueError(
                 f"viewer is for a {self.width} x {self.height} grid with {self.num_agents} robots, "
                 f"got {sim.inst.width} x {sim.inst.height} with {len(sim.agents)}"
             )
-        queued_start: list[tuple[int, int]] = []
-        queued_end: list[tuple[int, int]] = []
+        queued_start: list[tuple[int, ...]] = []
+        queued_end: list[tuple[int, ...]] = []
         for i in sim.queue:
             queued_start.append(sim.tasks[i].start)
             queued_end.append(sim.tasks[i].end)
-        assigned_start: list[tuple[int, int]] = []
-        assigned_end: list[tuple[int, int]] = []
-        carried_end: list[tuple[int, int]] = []
+        assigned_start: list[tuple[int, ...]] = []
+        assigned_end: list[tuple[int, ...]] = []
+        carried_end: list[tuple[int, ...]] = []
         colors = []
         pad = 0.3
         for j, agent in enumerate(sim.agents):
@@ -289,29 +315,39 @@ class FleetViewer:
         return np.array(frame, dtype=np.uint8)  # copy: the buffer is reused by the next draw
 
     def close(self) -> None:
+        if self.floorplan is not None:
+            self.floorplan.close()
+            return
         self._background = None
         self.fig.clear()
 
 
 def render_frame(sim: ReferenceSim, viewer: FleetViewer | None = None) -> npt.NDArray[np.uint8]:
-    """``(500, 500, 3)`` uint8 frame of ``sim``; pass a ``viewer`` to reuse its figure."""
+    """``(500, 500, 3)`` uint8 frame of ``sim`` (on a layout 500 high, as wide as the layout
+    needs); pass a ``viewer`` to reuse its figure."""
     return (viewer if viewer is not None else FleetViewer(sim.inst)).draw(sim)
 
 
-def write_gif(frames: Sequence[npt.NDArray[np.uint8]], path: str | Path, fps: float) -> None:
+def write_gif(
+    frames: Sequence[npt.NDArray[np.uint8]],
+    path: str | Path,
+    fps: float,
+    key_colors: Sequence[str] = KEY_COLORS,
+) -> None:
     """Animated GIF, looping, with one shared palette of :data:`GIF_COLORS` colours.
 
-    The palette holds the viewer's own colours exactly (:data:`KEY_COLORS`, so that small
-    markers keep their colour) plus median-cut colours of up to 8 frames spread over the
-    episode; one palette for all frames keeps colours stable (no flicker) and the file small.
+    The palette holds the viewer's own colours exactly (``key_colors``, by default the grid's
+    :data:`KEY_COLORS`, so that small markers keep their colour) plus median-cut colours of
+    up to 8 frames spread over the episode; one palette for all frames keeps colours stable (no
+    flicker) and the file small.
     """
     if not frames:
         raise ValueError("frames: need at least one frame")
     picks = np.unique(np.linspace(0, len(frames) - 1, min(len(frames), 8)).round().astype(int))
     sample = Image.fromarray(np.concatenate([frames[i] for i in picks], axis=0))
-    key = [round(255 * v) for c in KEY_COLORS for v in to_rgb(c)]
-    rest = sample.quantize(colors=GIF_COLORS - len(KEY_COLORS), method=Image.Quantize.MEDIANCUT)
-    colors = key + (rest.getpalette() or [])[: 3 * (GIF_COLORS - len(KEY_COLORS))]
+    key = [round(255 * v) for c in key_colors for v in to_rgb(c)]
+    rest = sample.quantize(colors=GIF_COLORS - len(key_colors), method=Image.Quantize.MEDIANCUT)
+    colors = key + (rest.getpalette() or [])[: 3 * (GIF_COLORS - len(key_colors))]
     palette = Image.new("P", (1, 1))
     palette.putpalette(colors + colors[:3] * (256 - len(colors) // 3))
     images = [
@@ -347,12 +383,12 @@ def render_episode(
     ``max_steps`` ``None`` means the default horizon (SPEC §3). The random dispatcher draws
     from ``rng``, by default ``np.random.default_rng([seed, episode, 3])``.
 
-    The GIF has ``min(steps + 1, max_frames)`` frames of ``size_px × size_px`` pixels: the
-    state before the first step, after every step, evenly thinned to ``max_frames`` if the
-    episode is longer (the first and the final state always included). The PNG is the final
-    state. Returns ``gif``, ``png`` (paths as strings), ``frames``, ``steps``, ``size``
-    (``[width, height]`` in pixels), ``dispatcher``, ``seed``, ``episode`` and ``metrics``
-    (SPEC §4).
+    The GIF has ``min(steps + 1, max_frames)`` frames of ``size_px × size_px`` pixels (on a
+    layout ``size_px`` high and as wide as the layout needs): the state before the first step,
+    after every step, evenly thinned to ``max_frames`` if the episode is longer (the first and
+    the final state always included). The PNG is the final state. Returns ``gif``, ``png``
+    (paths as strings), ``frames``, ``steps``, ``size`` (``[width, height]`` in pixels),
+    ``dispatcher``, ``seed``, ``episode`` and ``metrics`` (SPEC §4).
     """
     if max_frames < 1:
         raise ValueError(f"max_frames: must be >= 1, got {max_frames}")
@@ -388,14 +424,14 @@ def render_episode(
     gif, png = Path(gif_path), Path(png_path)
     for p in (gif, png):
         p.parent.mkdir(parents=True, exist_ok=True)
-    write_gif(frames, gif, fps)
+    write_gif(frames, gif, fps, viewer.key_colors)
     Image.fromarray(frames[-1]).save(png)
     return {
         "gif": str(gif),
         "png": str(png),
         "frames": len(frames),
         "steps": steps,
-        "size": [size_px, size_px],
+        "size": [int(frames[-1].shape[1]), int(frames[-1].shape[0])],
         "dispatcher": dispatcher_name,
         "seed": seed,
         "episode": episode,
