@@ -50,9 +50,13 @@ format: $(STAMP)
 # The VDA 5050 conformance vehicle (tests/vda5050/conformance) is Node.js on vda-5050-lib:
 # its packages are installed when npm is there (CI installs Node.js too); without them those
 # tests skip with a reason (and fail under FLEETBID_REQUIRE_SERVICES=1).
+# The suite runs on TEST_WORKERS pytest-xdist workers (0: in this one process): most of its time
+# is waiting on servers, brokers, browsers and timeouts. `--dist loadgroup` keeps the tests that
+# share a fixture (tests/conftest.py) on one worker; the 25 slowest tests are listed at the end.
+TEST_WORKERS ?= 2
 test: $(STAMP) lint
 	@if command -v npm >/dev/null 2>&1 || [ -n "$$CI" ]; then bash scripts/ensure-node-deps.sh; fi
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=25
 
 bench: $(STAMP)
 	$(PY) bench/bench_sim.py

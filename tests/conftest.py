@@ -12,6 +12,7 @@ Hypothesis tests, which refuse function-scoped fixtures) can build tiny hand-pla
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -139,3 +140,77 @@ def make_sim() -> Callable[..., ReferenceSim]:
 @pytest.fixture(scope="session")
 def task_ids() -> Callable[[ReferenceSim, Sequence[int]], list[int]]:
     return ids_of
+
+
+# ----------------------------------------------------------------------------- parallel runs
+#
+# `make test` runs the suite with pytest-xdist (`-n 2 --dist loadgroup`): the tests are dealt
+# out one by one to the workers, except those in one `xdist_group`, which go to one worker
+# together. Each worker is a test session of its own, so a fixture shared by several tests
+# (scope "module", "class" or "package": a demo with its browser, a Ray cluster, a pip-installed
+# environment, a server the module's tests share) would be set up once per worker that gets one
+# of them. Those tests are grouped here: all that use a package-scoped fixture go with their
+# package, all that use a module- or class-scoped one with their module. (Session-scoped
+# fixtures are per worker by design: free ports, temporary folders.) A test module may also
+# name a group itself (`pytestmark = pytest.mark.xdist_group("…")`); that one is kept.
+
+_WIDER = {"package": 2, "module": 1, "class": 1}
+
+
+def _shared_fixture_group(item: pytest.Item) -> str | None:
+    """The nodeid prefix whose tests share a fixture with ``item`` (``None``: none)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    widest = 0
+    for defs in info.name2fixturedefs.values():
+        for fixturedef in defs:
+            widest = max(widest, _WIDER.get(fixturedef.scope, 0))
+    if widest == 0:
+        return None
+    module = item.nodeid.split("::", 1)[0]
+    if widest == 2:  # a package's fixture: the tests of the package
+        return module.rpartition("/")[0] or module
+    return module
+
+
+def _set_nodeid(item: pytest.Item, nodeid: str) -> None:
+    if hasattr(item, "_id"):  # pytest 9: a structured NodeId
+        from _pytest.nodeid import coerce_node_id
+
+        item._id = coerce_node_id(nodeid)
+    else:  # pytest 8
+        item._nodeid = nodeid
+
+
+def _unique_nodeids(items: list[pytest.Item]) -> None:
+    """Give items that share a nodeid one of their own: their parent's nodeid and their name.
+
+    pytest 9 builds a test function's nodeid from its function name and its parametrisation
+    only, so schemathesis' tests (one per API operation, the operation in the name, no
+    parametrisation) all get the same one (``test_fuzz_api.py::test_api_fuzz``). A serial run
+    runs them all; pytest-xdist's ``loadgroup``/``loadfile``/``loadscope`` deal tests out by
+    nodeid, so all but one of them would silently never run."""
+    counts = Counter(item.nodeid for item in items)
+    taken = set(counts)
+    for item in items:
+        if counts[item.nodeid] < 2 or item.parent is None:
+            continue
+        nodeid = f"{item.parent.nodeid}::{item.name}"
+        n = 1
+        while nodeid in taken:
+            n += 1
+            nodeid = f"{item.parent.nodeid}::{item.name}#{n}"
+        taken.add(nodeid)
+        _set_nodeid(item, nodeid)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    _unique_nodeids(items)
+    for item in items:
+        if item.get_closest_marker("xdist_group") is not None:
+            continue
+        group = _shared_fixture_group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
