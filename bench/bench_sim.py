@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_result
 from fleetbid.core.dispatchers import auction_bids, random_bids
 from fleetbid.sim import env
+from fleetbid.sim.env_types import FloorArrays
 from fleetbid.sim.generator import generate
 from fleetbid.sim.reference import ReferenceSim
 from fleetbid.sim.types import EnvConfig
@@ -63,17 +64,30 @@ def batch_arrays(cfg: EnvConfig, batch: int, seed: int) -> tuple[Any, Any]:
     inst, params = env.generate_batch(cfg, seed, distinct)
     if batch > distinct:
         reps = -(-batch // distinct)
+
+        def tile(x: Any) -> Any:  # a layout's tables (no batch axis) stay as they are
+            if isinstance(x, FloorArrays):
+                return x
+            return jnp.tile(x, (1,) * (x.ndim - 1) + (reps,))[..., :batch]
+
         inst, params = jax.tree_util.tree_map(
-            lambda x: jnp.tile(x, (1,) * (x.ndim - 1) + (reps,))[..., :batch], (inst, params)
+            tile, (inst, params), is_leaf=lambda x: isinstance(x, FloorArrays)
         )
     return inst, params
 
 
-def bench_jax(cfg: EnvConfig, policy: str, batch: int, repeats: int, seed: int) -> dict[str, Any]:
+def bench_jax(
+    cfg: EnvConfig, policy: str, batch: int, repeats: int, seed: int, devices: int = 1
+) -> dict[str, Any]:
+    """One case; ``devices`` > 1: the batch split over that many local devices
+    (:func:`fleetbid.sim.env.sharded_run_episode`)."""
     inst, params = batch_arrays(cfg, batch, seed)
     state = jax.jit(env.reset)(inst, params)
     key = jax.random.key(seed)
-    run = jax.jit(lambda s, k: env.run_episode(POLICIES[policy], s, k))
+    if devices > 1:
+        run = env.sharded_run_episode(POLICIES[policy], jax.local_devices()[:devices])
+    else:
+        run = jax.jit(lambda s, k: env.run_episode(POLICIES[policy], s, k))
     first, final = timed(lambda: run(state, key))
     # short runs are repeated within one timing, so that each timing lasts about 0.1 s
     inner = max(1, int(0.1 / max(timed(lambda: run(state, key))[0], 1e-6)))
@@ -92,6 +106,7 @@ def bench_jax(cfg: EnvConfig, policy: str, batch: int, repeats: int, seed: int) 
         "scenario": cfg.run_name,
         "policy": policy,
         "batch": batch,
+        "devices": devices,
         "agent_steps": agent_steps,
         "env_steps": int(t.sum()),
         "loop_iterations": int(t.max()),

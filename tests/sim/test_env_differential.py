@@ -31,6 +31,9 @@ from fleetbid.sim.metrics import reference_metrics
 from fleetbid.sim.reference import ReferenceSim
 from fleetbid.sim.types import EnvConfig, Instance
 
+# the last test reads what the side-by-side tests recorded: one worker, in file order
+pytestmark = pytest.mark.xdist_group("sim-env-differential")
+
 SHAPES = (env.EnvShape(4, 10, 4, 2), env.EnvShape(7, 30, 8, 4))
 MAX_STEPS = 150  # caps the horizon so that an example stays short
 TRACES: collections.Counter[tuple[str, env.EnvShape]] = collections.Counter()

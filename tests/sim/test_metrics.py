@@ -50,6 +50,8 @@ EXPECTED = {
     "completed": 3.0,
     "steps": 6.0,
     "truncated": 0.0,
+    "throughput": 500.0,  # §10: 3 completed per 6 steps, per 1000 steps
+    "service_time": 10 / 3,  # §10: the MAPD name of leadtime_mean
 }
 
 
@@ -121,6 +123,8 @@ def test_episode_metrics__counts_only_completed_tasks():
             "completed": 2.0,
             "steps": 20.0,
             "truncated": 1.0,
+            "throughput": 100.0,  # 2 completed in 20 steps
+            "service_time": 7.5,
         }
     )
 

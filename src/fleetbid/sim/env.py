@@ -1,7 +1,8 @@
 """The fast simulator: SPEC §3 as pure JAX functions over fixed, padded shapes.
 
-One episode is a grid, ``A`` robots and ``M`` transport tasks released over time. Each step
-runs one look-ahead auction round, then every robot with a task moves one cell::
+One episode is a grid (or a floor layout, SPEC §10), ``A`` robots and ``M`` transport tasks
+released over time. Each step runs one look-ahead auction round, then every robot with a task
+moves one cell (on a layout: one step along its route)::
 
       global queue (arrived, unassigned tasks, creation order)
       ┌────┬────┬────┬────┬────┬────┬────┐
@@ -19,6 +20,14 @@ look-ahead slots and ``N_max`` queue places (:class:`EnvShape`). The grid, ``K``
 ``max_steps`` and the masks of real agents and tasks are per-episode arrays, so episodes of
 different sizes share one compiled program. Padded agents are never eligible, never move and
 get no reward (not even the team reward); padded tasks never arrive.
+
+**Layouts** (SPEC §10, traffic off). A shape with ``num_nodes > 0`` serves every layout of at
+most that many nodes: the layout's tables (:class:`FloorArrays`: travel times, routes, scaled
+node coordinates, span) are traced arrays in ``params.floor``, shared by the batch, so layouts
+of one padded size share one compiled program. Positions are node indices ``(…, 1)``; a robot
+on a node takes its route's next edge and spends that edge's steps on it (``edge_next``,
+``edge_left``), its position the last node reached; ``d(p, q)`` is the travel time. On the
+grid these fields are None and the program is the report's, unchanged.
 
 **Batches.** Every function takes arrays whose leading axes are the episode's own (agents,
 tasks, slots, …) and whose *trailing* axes, if any, are batch axes: ``agent_pos`` is
@@ -67,8 +76,8 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
-from typing import Any, TypeVar
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -77,110 +86,43 @@ from jax import lax
 
 from fleetbid.core.auction import MAX_LEVEL, NUM_LEVELS
 from fleetbid.core.observation import MAX_ABILITY, NUM_FEATURES, SLACK_CLIP
-from fleetbid.core.types import AuctionView
+from fleetbid.sim.env_host import NEVER as NEVER  # re-exported: env.make_params etc.
+from fleetbid.sim.env_host import batch_metrics as batch_metrics
+from fleetbid.sim.env_host import floor_arrays as floor_arrays
+from fleetbid.sim.env_host import generate_batch as generate_batch
+from fleetbid.sim.env_host import make_params as make_params
+from fleetbid.sim.env_host import metrics as metrics
+from fleetbid.sim.env_host import pad_instance as pad_instance
+from fleetbid.sim.env_host import shape_of as shape_of
+from fleetbid.sim.env_host import stack_instances as stack_instances
+from fleetbid.sim.env_host import to_auction_view as to_auction_view
+from fleetbid.sim.env_host import to_leading as to_leading
+from fleetbid.sim.env_host import to_trailing as to_trailing
+from fleetbid.sim.env_host import unstack as unstack
+from fleetbid.sim.env_ops import I32, move_on_floor, node_table
+from fleetbid.sim.env_ops import auction_wins as _auction_wins
+from fleetbid.sim.env_ops import div as _div
+from fleetbid.sim.env_ops import floor_div as _floor_div
+from fleetbid.sim.env_ops import iota as _iota
+from fleetbid.sim.env_ops import lookahead_auction_jax as lookahead_auction_jax
+from fleetbid.sim.env_ops import put as _put
+from fleetbid.sim.env_ops import take as _take
+from fleetbid.sim.env_ops import winners_of as _winners
 from fleetbid.sim.env_types import EnvParams as EnvParams  # re-exported: env.EnvState etc.
 from fleetbid.sim.env_types import EnvShape as EnvShape
 from fleetbid.sim.env_types import EnvState as EnvState
+from fleetbid.sim.env_types import FloorArrays as FloorArrays
 from fleetbid.sim.env_types import InstanceArrays as InstanceArrays
 from fleetbid.sim.env_types import Policy as Policy
 from fleetbid.sim.env_types import View as View
-from fleetbid.sim.generator import generate
-from fleetbid.sim.metrics import episode_metrics
 from fleetbid.sim.reference import COMPLETE_REWARD, LATE_PENALTY, MOVE_COST, TEAM_REWARD, UNSET
-from fleetbid.sim.types import EnvConfig, Instance
 
 Array = jax.Array
-T = TypeVar("T")
 
-I32 = jnp.int32
-NEVER = np.iinfo(np.int32).max  # creation time of padded tasks: they never arrive
 MOVE = int(MOVE_COST)
 COMPLETE = int(COMPLETE_REWARD)
 LATE = int(LATE_PENALTY)
 TEAM = int(TEAM_REWARD)
-
-
-# --------------------------------------------------------------------------- array helpers
-
-
-def _iota(n: int, like: Array, axis: int = 0) -> Array:
-    """``0 … n-1`` along ``axis``, shaped to broadcast against ``like`` (size-1 elsewhere)."""
-    shape = [1] * like.ndim
-    shape[axis] = n
-    return jnp.arange(n, dtype=I32).reshape(shape)
-
-
-def _take(table: Array, idx: Array) -> Array:
-    """``table[idx]`` per episode: ``(M, *batch)`` by ``(I, *batch)`` → ``(I, *batch)``.
-
-    Cells, ``(M, 2, *batch)``, are gathered one coordinate at a time: a gather of 2-wide
-    slices puts the slice axis last and costs a transpose in every fusion that reads it.
-    """
-    if table.ndim > idx.ndim:
-        return jnp.stack([_take(table[:, c], idx) for c in range(table.shape[1])], axis=1)
-    idx = jnp.clip(idx, 0, table.shape[0] - 1)
-    return jnp.take_along_axis(table, idx, axis=0, mode="promise_in_bounds")
-
-
-def _put(table: Array, idx: Array, value: Array | int) -> Array:
-    """``table[idx] = value`` per episode (``_take``'s shapes); indices ``>= M`` are dropped."""
-    extra = table.ndim - idx.ndim
-    idx = idx.reshape(idx.shape[:1] + (1,) * extra + idx.shape[1:])
-    rest = jnp.indices(table.shape[1:], sparse=True)
-    return table.at[(idx, *rest)].set(value, mode="drop")
-
-
-def _div(x: Array, d: Array) -> Array:
-    """``x / d`` as an IEEE division, like NumPy's.
-
-    XLA rewrites a division by a broadcast value into a multiplication by its reciprocal,
-    which is off by one ulp for about a quarter of the operands; the barrier hides the
-    broadcast, so the features equal those of :mod:`fleetbid.core.observation` bit for bit.
-    """
-    return x / lax.optimization_barrier(jnp.broadcast_to(d, x.shape))
-
-
-def _floor_div(x: Array, d: Array) -> Array:
-    """``x // d`` for integers ``0 <= x < 2**24``, ``d >= 1``, without integer division.
-
-    Integer division does not vectorise on CPUs; the float estimate is off by at most one,
-    and the integer correction makes it exact.
-    """
-    q = jnp.floor(x.astype(jnp.float32) / d.astype(jnp.float32)).astype(I32)
-    q = q - (q * d > x)
-    return q + ((q + 1) * d <= x)
-
-
-# --------------------------------------------------------------------------- the auction
-
-
-def _auction_wins(levels: Array) -> Array:
-    """``(A, K, *batch)`` bool: agent ``j`` wins slot ``k`` under the SPEC §3 rule."""
-    num_agents, num_slots = levels.shape[:2]
-    best = jnp.argmax(levels, axis=1)  # first maximum: earliest slot
-    kept = jnp.where(_iota(num_slots, levels, axis=1) == best[:, None], levels, 0)
-    winner = jnp.argmax(kept, axis=0)  # first maximum: lowest agent index
-    return (_iota(num_agents, levels) == winner[None]) & (kept > 0)
-
-
-def _winners(wins: Array) -> Array:
-    """``(K, *batch)`` the winning agent of each slot, or -1, from the wins matrix."""
-    agents = _iota(wins.shape[0], wins)
-    return jnp.where(wins.any(axis=0), jnp.where(wins, agents, 0).sum(axis=0), -1).astype(I32)
-
-
-def lookahead_auction_jax(bids: Array) -> Array:
-    """SPEC §3 award rule on ``(A, K, *batch)`` levels: the winner per slot, or -1.
-
-    Equal to :func:`fleetbid.core.auction.lookahead_auction`: each agent keeps its highest
-    bid (earliest slot on ties), each slot goes to its highest non-zero kept bid (lowest
-    agent index on ties).
-    """
-    levels = jnp.asarray(bids, dtype=I32)
-    num_agents, num_slots = levels.shape[:2]
-    if num_agents == 0 or num_slots == 0:
-        return jnp.full(levels.shape[1:], -1, dtype=I32)
-    return _winners(_auction_wins(levels))
 
 
 # --------------------------------------------------------------------------- reset and view
@@ -213,6 +155,12 @@ def reset(inst: InstanceArrays, params: EnvParams) -> EnvState:
     num_agents, num_tasks = inst.agent_mask.shape[0], inst.task_mask.shape[0]
     if (num_agents, num_tasks) != (shape.num_agents, shape.num_tasks):
         raise ValueError(f"instance arrays have A={num_agents}, M={num_tasks}; params say {shape}")
+    coords = inst.agent_pos.shape[1]
+    floor = params.floor
+    if coords != shape.coords or (floor is None) != (shape.num_nodes == 0):
+        raise ValueError(f"positions of {coords} coordinates (floor: {floor is not None}): {shape}")
+    if floor is not None and floor.num_nodes != shape.num_nodes:
+        raise ValueError(f"floor of {floor.num_nodes} nodes; params say {shape}")
     batch = inst.width.shape
 
     def full(lead: tuple[int, ...], value: int | bool, dtype: Any = I32) -> Array:
@@ -236,9 +184,11 @@ def reset(inst: InstanceArrays, params: EnvParams) -> EnvState:
         task_pickup=full((num_tasks,), UNSET),
         task_complete=full((num_tasks,), UNSET),
         task_agent=full((num_tasks,), UNSET),
-        task_agent_pos=full((num_tasks, 2), UNSET),
+        task_agent_pos=full((num_tasks, coords), UNSET),
         terminated=full((), False, bool),
         truncated=jnp.broadcast_to(params.max_steps <= 0, batch),
+        edge_next=None if floor is None else full((num_agents,), UNSET),
+        edge_left=None if floor is None else full((num_agents,), 0),
     )
     return _refill(state)
 
@@ -293,16 +243,22 @@ def view(state: EnvState) -> View:
         task_ability=slots(inst.task_ability),
         task_deadline=slots(inst.task_deadline),
         task_create=slots(inst.task_create),
+        floor=params.floor,
     )
 
 
 def observe_view(v: View) -> Array:
-    """SPEC §6 features, ``(A_max, K_max, *batch, NUM_FEATURES)`` float32, as in the NumPy core."""
+    """SPEC §6 features, ``(A_max, K_max, *batch, NUM_FEATURES)`` float32, as in the NumPy core.
+
+    Positions are ``x / (W − 1)``, ``y / (H − 1)`` of cells on the grid, the floor's scaled node
+    coordinates on a layout; distances are divided by :attr:`View.span`.
+    """
     f32 = jnp.float32
     shape = v.bid_shape  # (A, K, *batch)
-    sx = jnp.maximum(v.width - 1, 1).astype(f32)
-    sy = jnp.maximum(v.height - 1, 1).astype(f32)
-    span = jnp.maximum(v.width + v.height - 2, 1).astype(f32)
+    floor = v.floor
+    if floor is None:
+        scale = (jnp.maximum(v.width - 1, 1).astype(f32), jnp.maximum(v.height - 1, 1).astype(f32))
+    span = v.span.astype(f32)
 
     def per_agent(x: Array) -> Array:
         return jnp.broadcast_to(x[:, None], shape)
@@ -310,20 +266,28 @@ def observe_view(v: View) -> Array:
     def per_slot(x: Array) -> Array:
         return jnp.broadcast_to(x[None], shape)
 
-    pos = v.agent_pos.astype(f32)
-    start = v.task_start.astype(f32)
-    end = v.task_end.astype(f32)
+    if floor is None:
+        pos, start, end = (x.astype(f32) for x in (v.agent_pos, v.task_start, v.task_end))
+
+        def xy(p: Array, c: int) -> Array:
+            return _div(p[:, c], scale[c])
+    else:
+        pos, start, end = v.agent_pos[:, 0], v.task_start[:, 0], v.task_end[:, 0]
+
+        def xy(p: Array, c: int) -> Array:
+            return node_table(floor.scaled[:, c], p)
+
     valid = per_slot(v.slot_valid).astype(f32)
     slack = jnp.clip(_div((v.task_deadline - v.t).astype(f32), span), *SLACK_CLIP)
-    d_task = _div(jnp.abs(v.task_start - v.task_end).sum(axis=1).astype(f32), span)
+    d_task = _div(v.task_length().astype(f32), span)
     slot_index = _iota(shape[1], v.slot_valid).astype(f32)
     slot = _div(
         jnp.broadcast_to(slot_index, v.slot_valid.shape),
         jnp.maximum(v.num_slots - 1, 1).astype(f32),
     )
     agent = [
-        _div(pos[:, 0], sx),
-        _div(pos[:, 1], sy),
+        xy(pos, 0),
+        xy(pos, 1),
         _div(v.agent_ability.astype(f32), f32(MAX_ABILITY)),
         _div(v.agent_held.astype(f32), (v.queue_capacity + 1).astype(f32)),
         _div(
@@ -332,10 +296,10 @@ def observe_view(v: View) -> Array:
         ),
     ]
     task = [
-        per_slot(_div(start[:, 0], sx)),
-        per_slot(_div(start[:, 1], sy)),
-        per_slot(_div(end[:, 0], sx)),
-        per_slot(_div(end[:, 1], sy)),
+        per_slot(xy(start, 0)),
+        per_slot(xy(start, 1)),
+        per_slot(xy(end, 0)),
+        per_slot(xy(end, 1)),
         per_slot(_div(v.task_ability.astype(f32), f32(MAX_ABILITY))),
         per_slot(slack),
         _div(v.distance_to_start().astype(f32), span),
@@ -414,10 +378,17 @@ def step(state: EnvState, bids: Array) -> tuple[EnvState, Array]:
     pickup_now = start_now & (state.agent_pos == task_start).all(axis=1)
     loaded = jnp.where(start_now, pickup_now, state.loaded)
 
-    # 4. move one cell; pickup or completion on arrival
+    # 4. move one cell (a step along the route on a layout); pickup or completion on arrival
     moving = active & (current >= 0)
     target = jnp.where(loaded[:, None], task_end, task_start)
-    pos = jnp.where(moving[:, None], _step_toward(state.agent_pos, target), state.agent_pos)
+    edge: dict[str, Any] = {}
+    if params.floor is None:
+        pos = jnp.where(moving[:, None], _step_toward(state.agent_pos, target), state.agent_pos)
+    else:
+        assert state.edge_next is not None and state.edge_left is not None
+        pos, edge["edge_next"], edge["edge_left"] = move_on_floor(
+            params.floor, state.agent_pos, target, moving, state.edge_next, state.edge_left
+        )
     arrived = moving & (pos == target).all(axis=1)
     picked = arrived & ~loaded
     finished = arrived & loaded
@@ -449,6 +420,7 @@ def step(state: EnvState, bids: Array) -> tuple[EnvState, Array]:
         task_complete=_put(
             state.task_complete, complete_idx, jnp.broadcast_to(t + 1, complete_idx.shape)
         ),
+        **edge,
     )
     # 5. the clock has moved; 1. arrival of the next step
     state = _refill(state)
@@ -490,8 +462,9 @@ def random_policy(key: Array, v: View) -> Array:
 
 
 def auction_policy(key: Array, v: View) -> Array:
-    """The report's hand-made bid: ``max(1, 10 - floor(10 d / (W + H - 2)))`` if capable."""
-    span = jnp.maximum(v.width + v.height - 2, 1)
+    """The report's hand-made bid: ``max(1, 10 - floor(10 d / (W + H - 2)))`` if capable
+    (on a layout ``d`` is the travel time and ``W + H − 2`` the floor's span)."""
+    span = v.span
     level = jnp.maximum(1, MAX_LEVEL - _floor_div(MAX_LEVEL * v.distance_to_start(), span))
     return jnp.where(v.capable(), level, 0).astype(I32)
 
@@ -526,171 +499,57 @@ def run_episode(policy: Policy, state: EnvState, key: Array) -> EnvState:
     return state
 
 
-# --------------------------------------------------------------------------- host-side helpers
+def sharded_run_episode(
+    policy: Policy, devices: Sequence[jax.Device] | None = None
+) -> Callable[[EnvState, Array], EnvState]:
+    """:func:`run_episode` with the batch split over ``devices`` (default: every local device).
 
-
-def shape_of(instances: Sequence[Instance], lookahead: int, queue: int) -> EnvShape:
-    """The smallest shape that holds all ``instances`` with look-ahead ``K`` and queue ``N``."""
-    return EnvShape(
-        num_agents=max(i.num_agents for i in instances),
-        num_tasks=max(i.num_tasks for i in instances),
-        lookahead=lookahead,
-        queue=queue,
-    )
-
-
-def _padded(inst: Instance, shape: EnvShape) -> dict[str, Any]:
-    """The fields of :class:`InstanceArrays` for one instance, as padded NumPy arrays."""
-    a, m = inst.num_agents, inst.num_tasks
-    if a > shape.num_agents or m > shape.num_tasks:
-        raise ValueError(f"instance {inst.name!r} has A={a}, M={m}; does not fit {shape}")
-    if np.any(np.diff(inst.task_create) < 0):
-        raise ValueError(f"instance {inst.name!r}: tasks are not in creation order")
-
-    def pad(x: np.ndarray, n: int, fill: int) -> np.ndarray:
-        out = np.full((n, *x.shape[1:]), fill, dtype=np.int32)
-        out[: x.shape[0]] = x
-        return out
-
-    return {
-        "width": np.int32(inst.width),
-        "height": np.int32(inst.height),
-        "agent_mask": np.arange(shape.num_agents) < a,
-        "agent_pos": pad(inst.agent_pos, shape.num_agents, 0),
-        "agent_ability": pad(inst.agent_ability, shape.num_agents, 0),
-        "task_mask": np.arange(shape.num_tasks) < m,
-        "num_tasks": np.int32(m),
-        "task_id": pad(inst.task_id, shape.num_tasks, UNSET),
-        "task_start": pad(inst.task_start, shape.num_tasks, 0),
-        "task_end": pad(inst.task_end, shape.num_tasks, 0),
-        "task_create": pad(inst.task_create, shape.num_tasks, NEVER),
-        "task_deadline": pad(inst.task_deadline, shape.num_tasks, 0),
-        "task_ability": pad(inst.task_ability, shape.num_tasks, 0),
-    }
-
-
-def pad_instance(inst: Instance, shape: EnvShape) -> InstanceArrays:
-    """One instance padded to ``shape`` (its tasks in queue order, as ``Instance`` keeps them)."""
-    return InstanceArrays(**{k: jnp.asarray(v) for k, v in _padded(inst, shape).items()})
-
-
-def stack_instances(instances: Sequence[Instance], shape: EnvShape) -> InstanceArrays:
-    """A batch: every field gets a trailing batch axis of ``len(instances)``."""
-    fields = [_padded(inst, shape) for inst in instances]
-    return InstanceArrays(
-        **{k: jnp.asarray(np.stack([f[k] for f in fields], axis=-1)) for k in fields[0]}
-    )
-
-
-def make_params(
-    shape: EnvShape,
-    lookahead: int | Sequence[int],
-    queue: int | Sequence[int],
-    max_steps: int | Sequence[int],
-) -> EnvParams:
-    """Episode settings; give sequences (or scalars with a sequence elsewhere) for a batch."""
-    k, n, h = (np.asarray(x, dtype=np.int64) for x in (lookahead, queue, max_steps))
-    k, n, h = np.broadcast_arrays(k, n, h)
-    if np.any(k < 1) or np.any(k > shape.lookahead):
-        raise ValueError(f"lookahead: K must lie in 1..{shape.lookahead}, got {k.tolist()}")
-    if np.any(n < 0) or np.any(n > shape.queue):
-        raise ValueError(f"queue: N must lie in 0..{shape.queue}, got {n.tolist()}")
-    if np.any(h < 1):
-        raise ValueError(f"max_steps: must be >= 1, got {h.tolist()}")
-    return EnvParams(
-        lookahead=jnp.asarray(k, dtype=I32),
-        queue=jnp.asarray(n, dtype=I32),
-        max_steps=jnp.asarray(h, dtype=I32),
-        shape=shape,
-    )
-
-
-def generate_batch(
-    cfg: EnvConfig,
-    seed: int,
-    episodes: int | Sequence[int],
-    shape: EnvShape | None = None,
-    task_episode: int | None = None,
-) -> tuple[InstanceArrays, EnvParams]:
-    """Episodes ``0 … episodes-1`` (or the listed ones) of ``seed``, batched and padded.
-
-    ``shape`` defaults to the config's own sizes; ``task_episode`` fixes the task set as in
-    :func:`fleetbid.sim.generator.generate`.
+    Each device runs its share of the episodes in a ``lax.while_loop`` of its own, to the end of
+    its own longest episode, with no exchange between the devices on the way: on a CPU started
+    with ``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>`` that puts every core to
+    work (``bench/bench_sim_layout.py --devices``), on several GPUs every GPU. The returned
+    function, jitted, takes a batched state (from :func:`reset`; the batch, its trailing axis,
+    a multiple of the device count) and a key, and returns the final state. Device ``d`` plays
+    with ``jax.random.fold_in(key, d)``: a deterministic policy gives exactly the states of
+    :func:`run_episode`, a random one other draws.
     """
-    ids = range(episodes) if isinstance(episodes, int) else episodes
-    instances = [generate(cfg, seed, e, task_episode=task_episode) for e in ids]
-    if shape is None:
-        shape = EnvShape(cfg.num_agents, cfg.num_tasks, cfg.lookahead, cfg.queue)
-    b = len(instances)
-    params = make_params(shape, [cfg.lookahead] * b, [cfg.queue] * b, [cfg.horizon] * b)
-    return stack_instances(instances, shape), params
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as P
 
+    devs = list(jax.local_devices() if devices is None else devices)
+    mesh = Mesh(np.asarray(devs, dtype=object), ("batch",))
 
-def unstack(tree: T, index: int) -> T:
-    """Episode ``index`` of a batched pytree (state, view, instance arrays, params)."""
-    return jax.tree_util.tree_map(lambda x: x[..., index], tree)
+    def is_floor(x: Any) -> bool:
+        return isinstance(x, FloorArrays)
 
+    def specs(state: EnvState) -> Any:
+        def one(x: Any) -> Any:
+            if is_floor(x):  # the layout's tables: on every device whole
+                return jax.tree_util.tree_map(lambda _: P(), x)
+            return P(*([None] * (x.ndim - 1)), "batch")
 
-def to_leading(tree: T) -> T:
-    """A batched pytree with its (last) batch axis moved to the front, as ``jax.vmap`` wants."""
-    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), tree)
+        return jax.tree_util.tree_map(one, state, is_leaf=is_floor)
 
+    def local(state: EnvState, key: Array) -> EnvState:
+        return run_episode(policy, state, jax.random.fold_in(key, lax.axis_index("batch")))
 
-def to_trailing(tree: T) -> T:
-    """The inverse of :func:`to_leading`."""
-    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1), tree)
+    compiled: dict[Any, Any] = {}
 
+    def run(state: EnvState, key: Array) -> EnvState:
+        batch = state.t.shape
+        if len(batch) != 1 or batch[0] % len(devs):
+            raise ValueError(
+                f"batch: expected one batch axis of a multiple of {len(devs)} episodes "
+                f"(the devices), got shape {batch}"
+            )
+        tree = jax.tree_util.tree_structure(state)
+        if tree not in compiled:
+            spec = specs(state)
+            compiled[tree] = jax.jit(
+                jax.shard_map(
+                    local, mesh=mesh, in_specs=(spec, P()), out_specs=spec, check_vma=False
+                )
+            )
+        return compiled[tree](state, key)
 
-def to_auction_view(v: View) -> AuctionView:
-    """A single episode's view as the NumPy :class:`AuctionView` (real agents and slots only)."""
-    h = jax.device_get(v)
-    a = int(np.sum(h.agent_mask))
-    k = int(h.num_slots)
-
-    def i64(x: Any) -> np.ndarray:
-        return np.asarray(x, dtype=np.int64)
-
-    return AuctionView(
-        grid=(int(h.width), int(h.height)),
-        t=int(h.t),
-        queue_capacity=int(h.queue_capacity),
-        agent_pos=i64(h.agent_pos[:a]),
-        agent_ability=i64(h.agent_ability[:a]),
-        agent_held=i64(h.agent_held[:a]),
-        agent_eligible=np.asarray(h.agent_eligible[:a], dtype=bool),
-        slot_valid=np.asarray(h.slot_valid[:k], dtype=bool),
-        task_start=i64(h.task_start[:k]),
-        task_end=i64(h.task_end[:k]),
-        task_ability=i64(h.task_ability[:k]),
-        task_deadline=i64(h.task_deadline[:k]),
-        task_create=i64(h.task_create[:k]),
-        max_steps=int(h.max_steps),
-    )
-
-
-def metrics(state: EnvState) -> dict[str, float]:
-    """SPEC §4 metrics of one (finished or truncated) episode, as the reference computes them."""
-    s = jax.device_get(state)
-    if np.ndim(s.t):
-        raise ValueError("metrics: expected one episode; use batch_metrics for a batch")
-    agents, tasks = np.asarray(s.inst.agent_mask), np.asarray(s.inst.task_mask)
-    return episode_metrics(
-        reward=float(np.asarray(s.reward)[agents].sum()),
-        distance=float(np.asarray(s.distance)[agents].sum()),
-        start=np.asarray(s.inst.task_start)[tasks],
-        end=np.asarray(s.inst.task_end)[tasks],
-        create=np.asarray(s.inst.task_create)[tasks],
-        deadline=np.asarray(s.inst.task_deadline)[tasks],
-        assign=np.asarray(s.task_assign)[tasks],
-        complete=np.asarray(s.task_complete)[tasks],
-        steps=int(s.t),
-        truncated=bool(s.truncated),
-    )
-
-
-def batch_metrics(state: EnvState) -> list[dict[str, float]]:
-    """SPEC §4 metrics of every episode of a state with one (trailing) batch axis."""
-    s = jax.device_get(state)
-    if len(s.batch_shape) != 1:
-        raise ValueError(f"batch_metrics: expected one batch axis, got {s.batch_shape}")
-    return [metrics(unstack(s, i)) for i in range(s.batch_shape[0])]
+    return run

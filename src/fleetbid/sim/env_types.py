@@ -2,8 +2,15 @@
 padded arrays, the traced parameters, the dynamic state and the auction view.
 
 Static vs dynamic as in gymnax: :class:`EnvShape` fixes a compiled program; :class:`EnvParams`
-(K, N, the horizon) are traced, so one program serves them all; :class:`EnvState` changes every
-step. Every field carries its shape; multi-agent data are stacked ``(A, …)`` arrays.
+(K, N, the horizon, a layout's tables) are traced, so one program serves them all;
+:class:`EnvState` changes every step. Every field carries its shape; multi-agent data are
+stacked ``(A, …)`` arrays.
+
+Two worlds (SPEC §10): on the report's grid (``EnvShape.num_nodes == 0``) positions are cells
+``(…, 2)`` and the floor fields are None, so the grid program is the report's own; on a layout
+positions are node indices ``(…, 1)``, :class:`FloorArrays` holds the layout's tables padded to
+``num_nodes`` (one program serves every layout of that padded size) and the state carries each
+robot's progress along its edge.
 """
 
 from __future__ import annotations
@@ -25,13 +32,47 @@ class EnvShape:
     num_tasks: int  # M_max
     lookahead: int  # K_max
     queue: int  # N_max
+    num_nodes: int = 0  # N_nodes: a layout's node count padded; 0: the report's grid
 
     def __post_init__(self) -> None:
         if self.num_agents < 1 or self.num_tasks < 1 or self.lookahead < 1 or self.queue < 0:
             raise ValueError(f"EnvShape needs A, M, K >= 1 and N >= 0, got {self}")
+        if not 0 <= self.num_nodes < 2**15:
+            raise ValueError(f"EnvShape needs 0 <= num_nodes < 32768, got {self.num_nodes}")
+
+    @property
+    def coords(self) -> int:
+        """Coordinates of a position: 2 (a cell) on the grid, 1 (a node index) on a layout."""
+        return 1 if self.num_nodes else 2
 
 
-# Shape comments give one episode's shape; a batch appends its axes to every field.
+# Shape comments give one episode's shape; a batch appends its axes to every field, except
+# those of FloorArrays: a batch shares one layout, and its tables have no batch axis.
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FloorArrays:
+    """A layout's tables (:class:`fleetbid.core.floor.Floor`) padded to ``num_nodes`` nodes.
+
+    Padded nodes are never a position (their rows are 0, their routes stay put). ``route``
+    packs the next hop and its steps, ``next_hop | hop_steps << 16``: one gather per move.
+    """
+
+    travel: Array  # (N, N) int32, d(p, q) in steps
+    route: Array  # (N, N) int32, next_hop[p, q] | hop_steps[p, q] << 16
+    scaled: Array  # (N, 2) float32, node coordinates scaled to [0, 1]
+    span: Array  # () int32, the largest finite travel time (>= 1)
+    ident: Array  # () int32, which host Floor these are (for to_auction_view)
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.travel.shape[0])
+
+    def distance(self, p: Array, q: Array) -> Array:
+        """``d(p, q)`` of node indices (no coordinate axis) broadcast against each other."""
+        flat = self.travel.reshape(-1)
+        return flat.at[p * self.num_nodes + q].get(mode="promise_in_bounds")
 
 
 @jax.tree_util.register_dataclass
@@ -42,13 +83,13 @@ class InstanceArrays:
     width: Array  # () int32, W
     height: Array  # () int32, H
     agent_mask: Array  # (A,) bool, real agents
-    agent_pos: Array  # (A, 2) int32, initial cells
+    agent_pos: Array  # (A, 2) int32, initial cells; (A, 1) nodes on a layout
     agent_ability: Array  # (A,) int32
     task_mask: Array  # (M,) bool, real tasks
     num_tasks: Array  # () int32, number of real tasks
     task_id: Array  # (M,) int32, external ids; -1 for padding
-    task_start: Array  # (M, 2) int32
-    task_end: Array  # (M, 2) int32
+    task_start: Array  # (M, 2) int32; (M, 1) nodes on a layout
+    task_end: Array  # (M, 2) int32; (M, 1) nodes on a layout
     task_create: Array  # (M,) int32, non-decreasing; NEVER for padding
     task_deadline: Array  # (M,) int32
     task_ability: Array  # (M,) int32
@@ -63,6 +104,7 @@ class EnvParams:
     queue: Array  # () int32, N with 0 <= N <= N_max
     max_steps: Array  # () int32, truncation step
     shape: EnvShape = dataclasses.field(metadata={"static": True})  # in the treedef, not a leaf
+    floor: FloorArrays | None = None  # the layout's tables (no batch axis); None on the grid
 
 
 @jax.tree_util.register_dataclass
@@ -73,7 +115,7 @@ class EnvState:
     inst: InstanceArrays
     params: EnvParams
     t: Array  # () int32, the clock
-    agent_pos: Array  # (A, 2) int32, cells
+    agent_pos: Array  # (A, 2) int32, cells; (A, 1) nodes on a layout (the last reached)
     current: Array  # (A,) int32, current task index or -1
     loaded: Array  # (A,) bool, current task picked up (heading for its end cell)
     queue: Array  # (A, N_max + 1) int32, individual queue, head first, -1 padded
@@ -87,9 +129,11 @@ class EnvState:
     task_pickup: Array  # (M,) int32, step of pickup or -1
     task_complete: Array  # (M,) int32, step of completion or -1
     task_agent: Array  # (M,) int32, winner or -1
-    task_agent_pos: Array  # (M, 2) int32, the winner's cell at assignment (report Table 9)
+    task_agent_pos: Array  # (M, 2) int32, winner's cell at assignment (Table 9); (M, 1) node
     terminated: Array  # () bool, all real tasks complete
     truncated: Array  # () bool, t reached max_steps first
+    edge_next: Array | None = None  # (A,) int32 on a layout: node at the end of its edge or -1
+    edge_left: Array | None = None  # (A,) int32 on a layout: steps left to reach edge_next
 
     @property
     def done(self) -> Array:
@@ -112,7 +156,7 @@ class View:
     max_steps: Array  # () int32
     num_slots: Array  # () int32, K
     agent_mask: Array  # (A,) bool, real agents
-    agent_pos: Array  # (A, 2) int32, effective positions
+    agent_pos: Array  # (A, 2) int32, effective positions ((A, 1) nodes on a layout)
     agent_ability: Array  # (A,) int32
     agent_held: Array  # (A,) int32, current + individual queue
     agent_eligible: Array  # (A,) bool, real and held < N + 1
@@ -123,6 +167,7 @@ class View:
     task_ability: Array  # (K_max,) int32
     task_deadline: Array  # (K_max,) int32
     task_create: Array  # (K_max,) int32
+    floor: FloorArrays | None = None  # the layout's tables; None on the grid
 
     @property
     def bid_shape(self) -> tuple[int, ...]:
@@ -134,8 +179,25 @@ class View:
         return (self.agent_ability[:, None] >= self.task_ability[None]) & self.slot_valid[None]
 
     def distance_to_start(self) -> Array:
-        """``(A, K_max)`` Manhattan distance from each effective position to each task start."""
+        """``(A, K_max)`` distance from each effective position to each task start: Manhattan
+        on the grid, the travel time on a layout."""
+        if self.floor is not None:
+            return self.floor.distance(self.agent_pos[:, None, 0], self.task_start[None, :, 0])
         return jnp.abs(self.agent_pos[:, None] - self.task_start[None]).sum(axis=2)
+
+    def task_length(self) -> Array:
+        """``(K_max,)`` distance from each slot's start to its end (0 for empty slots)."""
+        if self.floor is not None:
+            return self.floor.distance(self.task_start[:, 0], self.task_end[:, 0])
+        return jnp.abs(self.task_start - self.task_end).sum(axis=1)
+
+    @property
+    def span(self) -> Array:
+        """The scale of distances: ``max(W + H − 2, 1)`` on the grid, the floor's largest
+        travel time on a layout."""
+        if self.floor is not None:
+            return self.floor.span
+        return jnp.maximum(self.width + self.height - 2, 1)
 
 
 Policy = Callable[[Array, View], Array]

@@ -43,9 +43,10 @@ def arrival_times(cfg: EnvConfig, rng: np.random.Generator) -> np.ndarray:
     """Creation steps: ``n_initial`` at t = 0, then Poisson(rate) per step until M exist."""
     times = [0] * cfg.n_initial
     t = 0
+    rate = cfg.rate  # once: on a layout it is a mean over the floor's station pairs
     while len(times) < cfg.num_tasks:
         t += 1
-        n = int(rng.poisson(cfg.rate))
+        n = int(rng.poisson(rate))
         times.extend([t] * min(n, cfg.num_tasks - len(times)))
     return np.asarray(times, dtype=np.int64)
 
