@@ -19,6 +19,7 @@ from fleetbid.cli.common import (
     Agents,
     Height,
     JsonFlag,
+    LayoutOpt,
     Load,
     Lookahead,
     Opt,
@@ -50,7 +51,17 @@ def _dqn(field: str, *flags: str, like: Any = None, **changes: Any) -> Opt:
 
 
 #: ``train``'s options that are ``DQNConfig`` fields, passed to ``make_config`` by name.
-CONFIG_FIELDS = ("agents", "tasks", "lookahead", "queue", "width", "height", "load", "episodes")
+CONFIG_FIELDS = (
+    "agents",
+    "tasks",
+    "lookahead",
+    "queue",
+    "width",
+    "height",
+    "layout",
+    "load",
+    "episodes",
+)
 
 TRAIN_OPTIONS: tuple[Opt, ...] = (
     _dqn("preset"),
@@ -60,6 +71,7 @@ TRAIN_OPTIONS: tuple[Opt, ...] = (
     _dqn("queue", like=Queue),
     _dqn("width", like=Width),
     _dqn("height", like=Height),
+    _dqn("layout", like=LayoutOpt),
     _dqn("load", like=Load),
     _dqn(
         "episodes",
@@ -219,6 +231,7 @@ def sweep(
     queue: Annotated[
         str | None, typer.Option("--queue", "-N", help="Comma list of N: 0,2.")
     ] = None,
+    layout: LayoutOpt = None,
     preset: Annotated[str, typer.Option("--preset", help="report or fleetbid.")] = "report",
     seeds: Annotated[str, typer.Option("--seeds", help="Seeds of every run (vmap).")] = "0",
     episodes: Annotated[
@@ -255,7 +268,7 @@ def sweep(
         preset=preset,
         seeds=seeds,
         episodes=episodes,
-        overrides=overrides or [],
+        overrides=([f"layout={layout}"] if layout is not None else []) + (overrides or []),
         out=out_dir,
         backend=backend,
         address=address,

@@ -39,6 +39,9 @@ class DQNConfig:
     queue: int = _opt(0, "Individual queue length N.")
     width: int = _opt(10, "Grid width W.")
     height: int = _opt(10, "Grid height H.")
+    layout: str | None = _opt(
+        None, "Floor layout (SPEC §10): grid:WxH, a shipped name or a file; default the W x H grid."
+    )
     load: float = _opt(0.8, "Offered load (arrivals λ = load·A/s̄).")
     # the run
     episodes: int = _opt(
@@ -170,10 +173,18 @@ class DQNConfig:
                 raise ConfigError(name, reason)
         if self.network == "cnn" and (self.width < 4 or self.height < 4):
             raise ConfigError("network", "the CNN needs a grid of at least 4 x 4")
-        self.env_config()  # grid and load checks
+        env_cfg = self.env_config()  # grid, layout and load checks
+        if self.network == "cnn" and env_cfg.layout is not None:
+            raise ConfigError(
+                "network",
+                "the CNN reads the report's grid encoding: only on grid:WxH, "
+                f"not on {env_cfg.layout} (use the mlp)",
+            )
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(
+        from fleetbid.core.layout import LayoutError
+
+        cfg = EnvConfig(
             width=self.width,
             height=self.height,
             num_agents=self.agents,
@@ -181,7 +192,13 @@ class DQNConfig:
             lookahead=self.lookahead,
             queue=self.queue,
             load=self.load,
+            layout=self.layout,
         )
+        try:
+            cfg.floor  # noqa: B018 - loads and checks the layout now
+        except LayoutError as exc:
+            raise ConfigError(f"layout: {exc.field}", exc.reason) from None
+        return cfg
 
     def net_spec(self) -> nets.NetSpec:
         from fleetbid.learn import networks as nets

@@ -115,10 +115,12 @@ def validate(config: DQNConfig, spec: nets.NetSpec, params: Any) -> list[dict[st
     cfg = config.env_config()
     inst, p = env.generate_batch(cfg, config.val_seed, config.val_episodes, shape=env_shape(config))
     inst, p = env.to_leading(inst), env.to_leading(p)
+    # a layout's tables are shared by the batch (no batch axis): not mapped
+    p_axes = dataclasses.replace(p, lookahead=0, queue=0, max_steps=0, floor=None)  # type: ignore[arg-type]
 
     def one(params: nets.Params) -> env.EnvState:
         pol = greedy_policy(spec, params, config.observation)
-        state = jax.vmap(env.reset)(inst, p)
+        state = jax.vmap(env.reset, in_axes=(0, p_axes))(inst, p)
         keys = jax.random.split(jax.random.PRNGKey(0), config.val_episodes)
         return jax.vmap(lambda s, k: env.run_episode(pol, s, k))(state, keys)
 

@@ -134,7 +134,9 @@ def env_shape(config: DQNConfig, queue_max: int | None = None) -> env.EnvShape:
     """The padded shape of ``config``'s episodes; ``queue_max``: queues padded to that N
     (runs that differ only in N share one program)."""
     queue = config.queue if queue_max is None else max(config.queue, queue_max)
-    return env.EnvShape(config.agents, config.tasks, config.lookahead, queue)
+    floor = config.env_config().floor
+    nodes = 0 if floor is None else floor.num_nodes
+    return env.EnvShape(config.agents, config.tasks, config.lookahead, queue, nodes)
 
 
 def make_trainer(config: DQNConfig, queue_max: int | None = None) -> Trainer:
@@ -146,7 +148,7 @@ def make_trainer(config: DQNConfig, queue_max: int | None = None) -> Trainer:
     spec = config.net_spec()
     shape = env_shape(config, queue_max)
     cfg = config.env_config()
-    params_env = env.make_params(shape, cfg.lookahead, cfg.queue, cfg.horizon)
+    params_env = env.make_params(shape, cfg.lookahead, cfg.queue, cfg.horizon, cfg.floor)
     n_envs, n_agents, k, n_feat = (
         config.num_envs,
         shape.num_agents,
