@@ -52,6 +52,7 @@ EXPECTED: dict[tuple[str, str], str] = {
     ("GET", "/api/rounds/{round_id}/matrix"): V,
     ("GET", "/api/metrics"): V,
     ("GET", "/api/map"): V,
+    ("GET", "/api/layout"): V,
     ("GET", "/api/health"): V,
     ("GET", "/api/events"): V,
     ("GET", "/api/metrics/history"): V,

@@ -25,13 +25,15 @@ TABLES = [
     "basket",
     "bid",
     "event",
+    "layout",
     "part",
     "service_lease",
     "service_state",
     "task",
 ]
-HEAD = "0003"
+HEAD = "0004"
 NEW_IN_0003 = ("audit", "service_lease")
+NEW_IN_0004 = ("layout",)
 
 
 def test_migrations__upgrade_matches_models_and_downgrade_empties(db_url: str) -> None:
@@ -63,7 +65,9 @@ def test_migrations__0002_adds_and_drops_only_the_token_table(db_url: str) -> No
         upgrade(engine, "0002")
         assert current_revision(engine) == "0002" and "api_token" in table_names(engine)
         downgrade(engine, "0001")
-        assert table_names(engine) == [t for t in TABLES if t not in ("api_token", *NEW_IN_0003)]
+        assert table_names(engine) == [
+            t for t in TABLES if t not in ("api_token", *NEW_IN_0003, *NEW_IN_0004)
+        ]
         with engine.connect() as conn:
             assert conn.execute(select(ServiceState.value)).scalar() == "1.5"
     finally:
@@ -98,9 +102,56 @@ def test_migrations__0003_keeps_robots_and_tokens_and_marks_them_zmq(db_url: str
             assert conn.execute(text("SELECT transport FROM amr")).scalar() == "zmq"
             assert conn.execute(text("SELECT expires_at FROM api_token")).first() == (None,)
         downgrade(engine, "0002")
-        assert table_names(engine) == [t for t in TABLES if t not in NEW_IN_0003]
+        assert table_names(engine) == [t for t in TABLES if t not in (*NEW_IN_0003, *NEW_IN_0004)]
         with engine.connect() as conn:
             assert conn.execute(text("SELECT id FROM amr")).scalar() == "old-1"
             assert conn.execute(text("SELECT name FROM api_token")).scalar() == "ops"
+    finally:
+        engine.dispose()
+
+
+def test_migrations__0004_keeps_robots_adds_their_place_and_stores_large_layouts(
+    db_url: str,
+) -> None:
+    """0004: robots of before stand nowhere on a layout (NULL node); a layout of several hundred
+    kilobytes is stored whole (LONGTEXT on MariaDB); a downgrade drops only what 0004 added."""
+    from sqlalchemy import inspect, text
+
+    engine = make_engine(db_url)
+    try:
+        upgrade(engine, "0003")
+        with engine.begin() as conn:
+            conn.execute(
+                text(
+                    "INSERT INTO amr (id, name, ability, x, y, battery, distance, status, bidder,"
+                    " paused, registered_at, last_seen, transport) VALUES ('old-1', 'old-1', 1,"
+                    " 0, 0, 1, 0, 'idle', 'server', false, 1.0, 1.0, 'zmq')"
+                )
+            )
+        upgrade(engine)
+        assert current_revision(engine) == HEAD
+        data = '{"nodes": [' + ",".join(f'{{"id": "n{i}"}}' for i in range(30000)) + "]}"
+        assert len(data) > 300_000
+        with engine.begin() as conn:
+            assert conn.execute(text("SELECT node, next_node, progress FROM amr")).first() == (
+                None,
+                None,
+                None,
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO layout (version, map_id, source, data, loaded_at)"
+                    " VALUES (1, 'hall', 'hall.json', :data, 2.0)"
+                ),
+                {"data": data},
+            )
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT data FROM layout")).scalar() == data
+        downgrade(engine, "0003")
+        assert "layout" not in table_names(engine)
+        assert "node" not in {c["name"] for c in inspect(engine).get_columns("amr")}
+        assert "start_node" not in {c["name"] for c in inspect(engine).get_columns("task")}
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT id FROM amr")).scalar() == "old-1"
     finally:
         engine.dispose()

@@ -36,7 +36,11 @@ def serve(**options: Any) -> None:
     settings = settings_of(**server_values(options))
     from fleetbid.service.db.session import normalize_url
 
-    normalize_url(settings.db)  # a bad --db or --policy fails here, with one line
+    normalize_url(settings.db)  # a bad --db, --layout or --policy fails here, with one line
+    if settings.layout is not None:
+        from fleetbid.service.layouts import load_requested
+
+        load_requested(settings.layout)
     load_bidder(settings.dispatcher if settings.policy is None else None, settings.policy)
     if settings.mqtt:
         from fleetbid.contracts.mqtt import parse_mqtt_url
@@ -104,6 +108,10 @@ def demo(**options: Any) -> None:
     values = server_values(options)
     values["mqtt"] = options["mqtt"] or ("mqtt://127.0.0.1:1883" if vda5050 else None)
     folder: Path | None = None
+    if options["layout"] is not None:  # a bad --layout: one line, before anything is made
+        from fleetbid.service.layouts import load_requested
+
+        load_requested(options["layout"])
     if options["db"] is None:
         settings_of(**values)  # bad input fails before a folder is made
         folder = Path(tempfile.mkdtemp(prefix="fleetbid-demo-"))
@@ -155,6 +163,14 @@ def robot(
     position: Annotated[
         str, typer.Option("--position", help="Start cell X,Y of the simulated robot.")
     ] = "0,0",
+    node: Annotated[
+        str | None,
+        typer.Option(
+            "--node",
+            help="On a server with a layout: the node id the simulated robot starts at "
+            "(default: the node nearest --position, in metres).",
+        ),
+    ] = None,
     policy: PolicyDir = None,
     bidder: Annotated[
         str, typer.Option("--bidder", help="Bid rule when no --policy (a SPEC §5 name).")
@@ -221,6 +237,7 @@ def robot(
         name=name,
         ability=ability,
         position=(px, py),
+        node=node,
         policy=policy,
         bidder=bidder,
         server_bids=server_bids,
@@ -256,6 +273,18 @@ def vda5050_sim(
     ] = "uagv",
     map_file: MapFile = None,
     position: Annotated[str, typer.Option("--position", help="Start cell X,Y.")] = "0,0",
+    layout: Annotated[
+        str | None,
+        typer.Option(
+            "--layout",
+            help="The server's floor layout (grid:WxH, a shipped name or a file): start at its "
+            "nodes, report its mapId. Excludes --map.",
+        ),
+    ] = None,
+    node: Annotated[
+        str | None,
+        typer.Option("--node", help="With --layout: the node the (first) vehicle starts at."),
+    ] = None,
     speed: Annotated[float, typer.Option("--speed", help="Speed [m/s].")] = 1.0,
     action_seconds: Annotated[
         float, typer.Option("--action-seconds", help="Duration of pick and drop [s].")
@@ -299,6 +328,10 @@ def vda5050_sim(
         raise ConfigError("--fail-action", f"expected pick, drop or any, got {fail_action!r}")
     if count < 1:
         raise ConfigError("--count", f"must be >= 1, got {count}")
+    if layout is not None and map_file is not None:
+        raise ConfigError("--layout", "excludes --map (a grid map is the layout grid:WxH)")
+    if node is not None and layout is None:
+        raise ConfigError("--node", "needs --layout")
     for flag, value in (("--speed", speed), ("--state-interval", state_interval)):
         if value <= 0:
             raise ConfigError(flag, f"must be > 0, got {value}")
@@ -322,6 +355,8 @@ def vda5050_sim(
         fatal_after=fatal_after,
         disconnect_after=disconnect_after,
         reconnect_after=reconnect_after,
+        layout=layout,
+        node=node,
     )
     from fleetbid.robot.vda5050_sim import make_vehicles
 

@@ -15,7 +15,15 @@ Sockets (the report's three brokers):
 - **Bidding broker** — server PULL, robot PUSH: ``bid``.
 
 Cells are ``[x, y]`` integers; positions are ``[x, y]`` in cells (floats while moving);
-``deadline`` and ``create`` are steps of the service clock; bid levels are 0 … 10. Every
+``deadline`` and ``create`` are steps of the service clock; bid levels are 0 … 10.
+
+On a floor layout (SPEC §10, ``fleetbid serve --layout``) the same messages carry node ids
+beside the cells, in optional fields that a robot of the grid ignores: a task's ``start_node``
+/ ``end_node`` (its ``start``/``end`` are then the nodes' coordinates rounded, at least 0),
+``registered.layout`` (the layout as fleetbid's layout JSON, with ``layout_version``) and the
+announcement's ``map_id`` / ``layout_version``; a robot reports ``position`` in metres and
+``node`` (the node it stands at or last left), ``next_node`` and ``progress`` (0 … 1 along that
+edge). Messages of the grid are unchanged. Every
 robot → server message may carry ``token``, the robot's own (needed when the server runs with
 ``--auth tokens``).
 """
@@ -49,6 +57,11 @@ RobotId = Annotated[str, Field(min_length=1, max_length=64, pattern=ID_PATTERN)]
 TaskId = Annotated[str, Field(min_length=1, max_length=64)]
 Level = Annotated[int, Field(ge=0, le=10)]
 Ability = Annotated[int, Field(ge=0, le=2)]
+NodeId = Annotated[str, Field(min_length=1, max_length=128)]
+Progress = Annotated[float, Field(ge=0.0, le=1.0)]
+#: The default of the layout fields: left out of the JSON while unset, so the messages of the
+#: grid stay exactly what they were.
+_UNSET: Any = Field(None, exclude_if=lambda v: v is None)
 
 
 class _Msg(BaseModel):
@@ -69,6 +82,8 @@ class TaskInfo(BaseModel):
     deadline: int
     create: int
     status: Literal["queued", "assigned", "picked_up"] = "queued"
+    start_node: NodeId | None = _UNSET  # on a layout: the nodes (None on the grid)
+    end_node: NodeId | None = _UNSET
 
 
 # ----------------------------------------------------------------------------- robot → server
@@ -89,6 +104,7 @@ class Register(_FromRobot):
     position: Position
     battery: float = Field(1.0, ge=0.0, le=1.0)
     bidder: Literal["robot", "server"] = "robot"
+    node: NodeId | None = _UNSET  # on a layout: where it stands
 
 
 class Heartbeat(_FromRobot):
@@ -99,6 +115,9 @@ class Heartbeat(_FromRobot):
     status: Literal["idle", "busy", "paused"] = "idle"
     distance: float = Field(0.0, ge=0.0)  # odometer [cells]
     tasks: list[TaskId] = Field(default_factory=list)  # held, in order
+    node: NodeId | None = _UNSET  # on a layout: the node it stands at or last left,
+    next_node: NodeId | None = _UNSET  # the node it drives to (None: standing)
+    progress: Progress | None = _UNSET  # and the share of that edge behind it
 
 
 class TaskUpdate(_FromRobot):
@@ -146,6 +165,8 @@ class Registered(_Msg):
     heartbeat_s: float
     paused: bool = False
     tasks: list[TaskInfo] = Field(default_factory=list)
+    layout: dict[str, Any] | None = _UNSET  # on a layout: fleetbid's layout JSON
+    layout_version: int | None = _UNSET
 
 
 class HeartbeatAck(_Msg):
@@ -200,6 +221,8 @@ class Announce(_Msg):
     grid: tuple[int, int]
     horizon: int
     tasks: list[TaskInfo]
+    map_id: str | None = _UNSET  # on a layout
+    layout_version: int | None = _UNSET
 
 
 class Result(_Msg):

@@ -89,6 +89,46 @@ def task_stream(
         episode += 1
 
 
+def layout_stream(floor: Any, robots: int, per_minute: float, step_s: float, seed: int) -> Any:
+    """Tasks on a floor layout (SPEC §10) as ``(offset_s, body)`` pairs: start and end drawn
+    uniformly from the floor's task stations (``floor.starts`` / ``floor.ends``), Poisson
+    arrivals at ``per_minute``, and a deadline of the direct travel time plus a slack of 10 to
+    40 steps."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    ids = [n.id for n in floor.layout.nodes]
+    starts, ends = np.asarray(floor.starts), np.asarray(floor.ends)
+    rate_s = per_minute / 60.0
+    offset = 0.0
+    first = robots  # a task for each robot at once, as SPEC §2's initial tasks
+    while True:
+        a = int(rng.choice(starts))
+        b = int(rng.choice(ends))
+        travel = int(floor.travel[a, b])
+        if a == b or travel >= 1_000_000_000:
+            continue
+        if first > 0:
+            first -= 1
+        else:
+            offset += float(rng.exponential(1.0 / rate_s))
+        slack = travel + int(rng.integers(10, 41))
+        yield (offset, {"start": ids[a], "end": ids[b], "ability": 0, "slack_s": slack * step_s})
+
+
+def layout_rate(floor: Any, robots: int, step_s: float) -> float:
+    """SPEC §2's default load 0.8 on a layout, in tasks per minute: ``0.8 A / s̄`` per step,
+    ``s̄`` the mean travel of a task and of the empty drive back to a start."""
+    import numpy as np
+
+    t = floor.travel
+    starts, ends = np.asarray(floor.starts), np.asarray(floor.ends)
+    loaded = t[np.ix_(starts, ends)]
+    empty = t[np.ix_(ends, starts)]
+    mean = float(loaded[loaded < 1_000_000_000].mean() + empty[empty < 1_000_000_000].mean())
+    return 0.8 * robots / max(mean, 1.0) * 60.0 / step_s
+
+
 class Demo:
     def __init__(
         self,
@@ -121,7 +161,15 @@ class Demo:
     def api(self) -> str:
         return f"http://{self.settings.host}:{self.settings.port}"
 
-    def start_robots(self, command_endpoint: str, grid: tuple[int, int], cell_size: float) -> None:
+    def start_robots(
+        self,
+        command_endpoint: str,
+        grid: tuple[int, int],
+        cell_size: float,
+        homes: list[str] | None = None,
+    ) -> None:
+        """The robot agents; on a layout at ``homes`` (node ids, in turn), else at SPEC §2's
+        random cells."""
         inst = generate(EnvConfig(width=grid[0], height=grid[1], num_agents=self.robots), self.seed)
         ctx = multiprocessing.get_context("spawn")
         server_key = None
@@ -143,6 +191,7 @@ class Demo:
                 log_level="WARNING",
                 token=self.robot_tokens.get(f"amr-{j + 1}"),
                 server_key=server_key,
+                node=homes[j % len(homes)] if homes else None,
             )
             proc = ctx.Process(target=run_robot, args=(cfg,), name=cfg.id, daemon=False)
             proc.start()
@@ -160,6 +209,7 @@ class Demo:
             tls=settings.mqtt_tls,
             interface=settings.vda5050_interface,
             map=settings.map,
+            layout=settings.layout,
             position=(0, 0),
             speed=self.speed,
             action_s=2.0,
@@ -261,11 +311,17 @@ class Demo:
             log.warning("generator: a refused task was posted on retry")
         self.retry_at = time.monotonic() + RETRY_S
 
-    def generator(self, step_s: float, grid: tuple[int, int], per_minute: float) -> None:
+    def generator(
+        self, step_s: float, grid: tuple[int, int], per_minute: float, floor: Any = None
+    ) -> None:
         if per_minute <= 0 or not self._wait_for_robots():
             return
         t0 = time.monotonic()
-        for offset, task in task_stream(self.robots, per_minute, step_s, self.seed, grid):
+        if floor is not None:
+            stream = layout_stream(floor, self.robots, per_minute, step_s, self.seed)
+        else:
+            stream = task_stream(self.robots, per_minute, step_s, self.seed, grid)
+        for offset, task in stream:
             due = t0 + offset
             while True:
                 wake = min(due, self.retry_at) if self.refused else due
@@ -327,8 +383,11 @@ def run_demo(
         raise
     if settings.auth == "tokens":
         demo.issue_tokens(fleet)
+    floor = fleet.plan.floor  # a layout (--layout, or the one the database keeps), else None
     rate = per_minute
-    if rate is None:  # SPEC §2 default load 0.8: λ = 0.8 A / s̄ per step
+    if rate is None and floor is not None:
+        rate = layout_rate(floor, robots, fleet.step_s)
+    elif rate is None:  # SPEC §2 default load 0.8: λ = 0.8 A / s̄ per step
         rate = EnvConfig(width=fleet.world.width, height=fleet.world.height, num_agents=robots).rate
         rate = rate * 60.0 / fleet.step_s
     threads: list[threading.Thread] = []
@@ -338,8 +397,11 @@ def run_demo(
             time.sleep(0.05)
         if demo.stop.is_set():
             return
+        homes = None
+        if floor is not None:
+            homes = [floor.layout.nodes[int(i)].id for i in floor.homes]
         demo.start_robots(
-            fleet.brokers.endpoints["command"], fleet.world.grid, fleet.world.cell_size
+            fleet.brokers.endpoints["command"], fleet.world.grid, fleet.world.cell_size, homes
         )
         if vehicles:
             demo.start_vda5050(settings, vehicles)
@@ -348,12 +410,13 @@ def run_demo(
             f"(OpenAPI {demo.api}/docs)\n"
             f"  database {fleet.engine.url.render_as_string(hide_password=True)}  "
             f"robots {robots}  tasks/min {rate:.2f}  step {fleet.step_s:.2f} s  seed {seed}\n"
+            + (f"  layout {fleet.plan.map_id} (version {fleet.plan.version})\n" if floor else "")
             + (f"  dashboard token (operator): {demo.token}\n" if demo.token else "")
             + "  Ctrl-C stops everything.",
             flush=True,
         )
         for target, args in (
-            (demo.generator, (fleet.step_s, fleet.world.grid, rate)),
+            (demo.generator, (fleet.step_s, fleet.world.grid, rate, floor)),
             (demo.live_line, ()),
         ):
             t = threading.Thread(target=target, args=args, daemon=True)

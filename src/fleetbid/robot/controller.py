@@ -26,14 +26,18 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zmq
+
+if TYPE_CHECKING:
+    from fleetbid.core.floor import Floor
 
 from fleetbid.contracts import curve, protocol
 from fleetbid.contracts.errors import ConfigError
 from fleetbid.contracts.protocol import shown
 from fleetbid.core.bidders import load_bidder
-from fleetbid.robot.backend import MotionBackend, SimBackend
+from fleetbid.robot.backend import LayoutSimBackend, MotionBackend, SimBackend
 from fleetbid.robot.driver import Driver
 from fleetbid.robot.receiver import Receiver
 
@@ -69,6 +73,7 @@ class RobotConfig:
     server_key: bytes | None = None
     client_keys: tuple[bytes, bytes] | None = field(default=None, repr=False)
     max_message_bytes: int = protocol.MAX_MESSAGE_BYTES
+    node: str | None = None  # on a layout: the node it starts at (default: nearest position)
 
     def __post_init__(self) -> None:
         if not protocol.valid_id(self.id):
@@ -100,7 +105,10 @@ class RobotConfig:
 class Controller:
     def __init__(self, cfg: RobotConfig, backend: MotionBackend | None = None) -> None:
         self.cfg = cfg
-        self.backend = backend or SimBackend(cfg.position, cfg.speed, cfg.cell_size)
+        self._own_backend = backend is None
+        self.backend: MotionBackend = backend or SimBackend(cfg.position, cfg.speed, cfg.cell_size)
+        self.floor: Floor | None = None  # the server's layout, once it has told (SPEC §10)
+        self.layout_key: tuple[object, int | None] | None = None
         self.bidder = load_bidder(cfg.bidder, cfg.policy)
         self.driver = Driver(self.backend)
         self.receiver = Receiver(cfg.id, cfg.ability, self.bidder, cfg.seed)
@@ -108,6 +116,7 @@ class Controller:
         self.removed = False
         self.heartbeat_s = cfg.heartbeat_s
         self.odometer = 0.0
+        self._odometer_base = 0.0
         self.unacked: dict[tuple[str, str], protocol.TaskUpdate] = {}
         self.completed: list[str] = []
         self.broadcasts = 0  # valid messages heard on the Task broker
@@ -199,6 +208,9 @@ class Controller:
 
     def _register(self) -> None:
         pos = self.backend.position()
+        node = self.cfg.node
+        if isinstance(self.backend, LayoutSimBackend):
+            node = self.backend.place()[0]
         self._send(
             protocol.Register(
                 robot=self.cfg.id,
@@ -207,10 +219,16 @@ class Controller:
                 position=pos,
                 battery=self.backend.battery(),
                 bidder="server" if self.cfg.server_bids else "robot",
+                node=node,  # None: left out of the message (the grid's)
             )
         )
 
     def _heartbeat(self) -> None:
+        node: str | None = None
+        nxt: str | None = None
+        share: float | None = None
+        if isinstance(self.backend, LayoutSimBackend):
+            node, nxt, share = self.backend.place()
         self._send(
             protocol.Heartbeat(
                 robot=self.cfg.id,
@@ -219,6 +237,9 @@ class Controller:
                 status=self._status(),  # type: ignore[arg-type]
                 distance=self.odometer,
                 tasks=self.driver.held_ids,
+                node=node,  # on a layout only: None is left out of the message
+                next_node=nxt,
+                progress=share,
             )
         )
         for update in list(self.unacked.values()):
@@ -237,6 +258,8 @@ class Controller:
             log.warning("dropped a message from the server (%s)", shown(exc, 200))
             return
         if isinstance(msg, protocol.Registered):
+            if msg.layout is not None:
+                self._use_layout(msg.layout, msg.layout_version)
             self.registered = True
             self.heartbeat_s = min(self.cfg.heartbeat_s, msg.heartbeat_s)
             self._connect_brokers(msg.task_endpoint, msg.bidding_endpoint)
@@ -276,6 +299,48 @@ class Controller:
                 self.removed = True
                 self._stop.set()
 
+    def _use_layout(self, data: dict[str, object], version: int | None) -> None:
+        """The server runs on a layout: drive it with a :class:`LayoutSimBackend` (the
+        simulated robot only; a backend given to the controller stays), placed at ``--node``
+        at the first registration, else at the node it stands at or nearest its position."""
+        if self.cfg.driver != "sim" or self._own_backend is False:
+            return
+        if self.floor is not None and self.layout_key == (data.get("map_id"), version):
+            return
+        from fleetbid.core.floor import Floor
+        from fleetbid.core.layout import LayoutError, read_json
+
+        try:
+            floor = Floor.from_layout(read_json(data), self.cfg.speed)
+        except LayoutError as exc:
+            log.warning("%s: cannot use the server's layout (%s)", self.cfg.id, shown(exc, 200))
+            return
+        index = floor.layout.index
+        old = self.backend
+        start: int | None = None
+        if isinstance(old, LayoutSimBackend):
+            start = index.get(old.place()[0])
+        elif self.floor is None and self.cfg.node is not None:
+            start = index.get(self.cfg.node)
+        if start is None:
+            x, y = old.position()
+            xy = floor.layout.xy
+            start = int(((xy[:, 0] - x) ** 2 + (xy[:, 1] - y) ** 2).argmin())
+        backend = LayoutSimBackend(floor, start, self.cfg.speed)
+        self.driver.use_floor(backend)
+        self._odometer_base = self.odometer
+        self.backend = backend
+        self.floor = floor
+        self.layout_key = (data.get("map_id"), version)
+        self._last_pos = backend.position()
+        log.info(
+            "%s: on layout %s (version %s) at node %s",
+            self.cfg.id,
+            shown(floor.map_id),
+            version,
+            shown(floor.layout.nodes[start].id),
+        )
+
     def _on_broadcast(self, frame: bytes) -> None:
         try:
             msg = protocol.parse_server_message(frame)
@@ -286,9 +351,14 @@ class Controller:
         if isinstance(msg, protocol.Announce):
             if not self.registered or self.cfg.server_bids or self.driver.paused:
                 return
-            bid = self.receiver.on_announce(
-                msg, self.driver.effective_position(), len(self.driver.tasks)
-            )
+            if self.floor is not None and self.driver.on_layout:
+                bid = self.receiver.on_announce_layout(
+                    msg, self.floor, self.driver.effective_node(), len(self.driver.tasks)
+                )
+            else:
+                bid = self.receiver.on_announce(
+                    msg, self.driver.effective_position(), len(self.driver.tasks)
+                )
             if bid is not None and self._push is not None:
                 with contextlib.suppress(zmq.Again):
                     self._push.send(self._signed(bid), zmq.NOBLOCK)
@@ -368,18 +438,23 @@ class Controller:
     def _drive(self) -> None:
         for task_id, event in self.driver.step():
             log.info("%s: %s %s", self.cfg.id, event, shown(task_id))
+            why = dict(self.driver.failed).get(task_id, "") if event == "failed" else ""
             update = protocol.TaskUpdate(
                 robot=self.cfg.id,
                 task=task_id,
                 event=event,  # type: ignore[arg-type]
                 position=self.backend.position(),
+                reason=why,
             )
             self.unacked[(task_id, event)] = update
             self._send(update)
             if event == "completed":
                 self.completed.append(task_id)
         pos = self.backend.position()
-        self.odometer += abs(pos[0] - self._last_pos[0]) + abs(pos[1] - self._last_pos[1])
+        if isinstance(self.backend, LayoutSimBackend):  # metres along the edges driven
+            self.odometer = self._odometer_base + self.backend.metres
+        else:
+            self.odometer += abs(pos[0] - self._last_pos[0]) + abs(pos[1] - self._last_pos[1])
         self._last_pos = pos
 
 

@@ -4,14 +4,19 @@ For the current task it drives to the start cell, reports ``picked_up``, drives 
 cell and reports ``completed``, then takes the next held task. A robot already on the start
 cell picks up at once (SPEC §3). Cancel drops a task (stopping if it is the current one);
 pause stops the robot until resume.
+
+On a floor layout (:meth:`Driver.use_floor`, with a :class:`~.backend.LayoutSimBackend`) the
+targets are the tasks' nodes (``start_node``/``end_node``) and the backend drives the route;
+a task without nodes, or with a node this robot's layout lacks, is reported ``failed``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from fleetbid.contracts.protocol import TaskInfo
-from fleetbid.robot.backend import MotionBackend, arrived
+from fleetbid.robot.backend import LayoutSimBackend, MotionBackend, arrived
 
 
 @dataclass
@@ -26,7 +31,18 @@ class Driver:
         self.tolerance = tolerance
         self.tasks: list[Held] = []
         self.paused = False
-        self._goal: tuple[int, int] | None = None
+        self._goal: Any = None  # a cell, or a node id on a layout
+        self.failed: list[tuple[str, str]] = []  # (task, why) to report, on a layout
+
+    @property
+    def on_layout(self) -> bool:
+        return isinstance(self.backend, LayoutSimBackend)
+
+    def use_floor(self, backend: LayoutSimBackend) -> None:
+        """Drive on a layout from now on, through ``backend`` (a new layout: a new backend)."""
+        self.backend.stop()
+        self.backend = backend
+        self._goal = None
 
     # ------------------------------------------------------------------ commands
 
@@ -77,6 +93,22 @@ class Driver:
         x, y = self.backend.position()
         return (round(x), round(y))
 
+    def effective_node(self) -> int:
+        """On a layout: the end node of the last held task, else the node the robot stands at
+        or drives to (SPEC §3's effective position as a node index)."""
+        backend = self.backend
+        assert isinstance(backend, LayoutSimBackend)
+        index = backend.floor.layout.index
+        if self.tasks and self.tasks[-1].info.end_node in index:
+            return index[str(self.tasks[-1].info.end_node)]
+        return backend.node_index()
+
+    def _layout_target(self, current: Held) -> str | None:
+        node = current.info.end_node if current.picked_up else current.info.start_node
+        backend = self.backend
+        assert isinstance(backend, LayoutSimBackend)
+        return node if node is not None and node in backend.floor.layout.index else None
+
     # ------------------------------------------------------------------ driving
 
     def step(self) -> list[tuple[str, str]]:
@@ -84,8 +116,15 @@ class Driver:
         events: list[tuple[str, str]] = []
         while self.tasks and not self.paused:
             current = self.tasks[0]
-            target = current.info.end if current.picked_up else current.info.start
-            if arrived(self.backend.position(), target, self.tolerance):
+            target: Any = current.info.end if current.picked_up else current.info.start
+            if self.on_layout:
+                target = self._layout_target(current)
+                if target is None:  # not a node of this robot's layout: it cannot drive it
+                    events.append((current.info.id, "failed"))
+                    self.failed.append((current.info.id, "its node is not on the robot's layout"))
+                    self.tasks.pop(0)
+                    continue
+            if self._arrived(target):
                 self._goal = None
                 if not current.picked_up:
                     current.picked_up = True
@@ -99,3 +138,9 @@ class Driver:
                 self._goal = target
             break
         return events
+
+    def _arrived(self, target: Any) -> bool:
+        backend = self.backend
+        if isinstance(backend, LayoutSimBackend):
+            return backend.at(target)
+        return arrived(backend.position(), target, self.tolerance)

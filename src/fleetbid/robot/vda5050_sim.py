@@ -74,6 +74,8 @@ class SimConfig:
     fatal_after: float | None = None
     disconnect_after: float | None = None
     reconnect_after: float | None = None
+    layout: str | None = None  # a floor layout (SPEC §10): start at its nodes, its mapId
+    node: str | None = None  # on a layout: the node of the (first) vehicle
 
 
 @dataclass
@@ -115,6 +117,7 @@ class SimVehicle:
     lock: threading.RLock = field(default_factory=threading.RLock)
     ids: HeaderIds = field(default_factory=HeaderIds)
     online: bool = False
+    map_id: str = ""  # on a layout: its mapId (else the grid map's)
 
     def topic(self, kind: str) -> str:
         return self.topics.topic(self.cfg.manufacturer, self.serial, kind)
@@ -369,7 +372,11 @@ class SimVehicle:
         assert pos is not None
         dx, dy = pos.x - self.x, pos.y - self.y
         dist = math.hypot(dx, dy)
-        step = self.cfg.speed * dt
+        speed = self.cfg.speed
+        for e in self.edges:  # the edge into the node: its maxSpeed caps the speed
+            if e.sequenceId == node.sequenceId - 1 and e.maxSpeed is not None and e.maxSpeed > 0:
+                speed = min(speed, e.maxSpeed)
+        step = speed * dt
         if dist > step:
             self.x += dx / dist * step
             self.y += dy / dist * step
@@ -425,7 +432,7 @@ class SimVehicle:
             x=round(self.x, 4),
             y=round(self.y, 4),
             theta=round(self.theta, 4),
-            mapId=self.nodes.map_id,
+            mapId=self.map_id or self.nodes.map_id,
             positionInitialized=True,
         )
 
@@ -494,7 +501,43 @@ class SimVehicle:
             self.client.publish(self.topic(kind), m.dump(msg), qos=0)
 
 
+def layout_vehicles(cfg: SimConfig) -> list[SimVehicle]:
+    """The vehicles on a floor layout: the first at ``cfg.node`` (default: the first park
+    station, else the first node), the others at every 7th park station (or node) after it;
+    positions are the nodes' coordinates [m], ``lastNodeId`` their ids."""
+    from fleetbid.core.layout import LayoutError, load_layout
+
+    assert cfg.layout is not None
+    try:
+        layout = load_layout(cfg.layout)
+    except LayoutError as exc:
+        raise ConfigError(f"--layout: {exc.field}", exc.reason) from None
+    places = [int(i) for i in layout.station_nodes("park")] or list(range(len(layout)))
+    first = 0
+    if cfg.node is not None:
+        if cfg.node not in layout.index:
+            raise ConfigError("--node", f"no node {cfg.node!r} on layout {layout.map_id!r}")
+        at = layout.index[cfg.node]
+        places = [at, *(p for p in places if p != at)]
+    nodes = load_node_map(None)
+    topics = Topics(cfg.interface, cfg.major)
+    serials = (
+        [cfg.serial] if cfg.count == 1 else [f"{cfg.serial}-{i + 1}" for i in range(cfg.count)]
+    )
+    out = []
+    for i, serial in enumerate(serials):
+        node = layout.nodes[places[(first + i * 7) % len(places)]]
+        v = SimVehicle(cfg, serial, nodes, topics, map_id=layout.map_id)
+        v.x, v.y = node.x, node.y
+        v.last_node = node.id
+        v.fail_next = cfg.fail_action
+        out.append(v)
+    return out
+
+
 def make_vehicles(cfg: SimConfig) -> list[SimVehicle]:
+    if cfg.layout is not None:
+        return layout_vehicles(cfg)
     nodes = load_node_map(cfg.map)
     if not nodes.world.on_grid(cfg.position):
         w, h = nodes.world.grid

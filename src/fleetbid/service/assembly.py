@@ -26,6 +26,7 @@ from fleetbid.service.auth import Authenticator
 from fleetbid.service.brokers import BindError, Brokers
 from fleetbid.service.db.models import VDA5050, ZMQ
 from fleetbid.service.fleet import Fleet
+from fleetbid.service.layouts import choose_floor, load_requested
 from fleetbid.service.lease import Lease
 from fleetbid.service.robots import transport_of
 from fleetbid.service.settings import Settings
@@ -66,6 +67,8 @@ class FleetService(Fleet):
     """The running service of one server process: the context, its components, start and stop."""
 
     def __init__(self, settings: Settings) -> None:
+        # a bad --layout fails here, before the database is touched or anything started
+        self.requested_layout = load_requested(settings.layout) if settings.layout else None
         super().__init__(settings)
         self.auth = Authenticator(self)
         self.audit = AuditLog(self)  # who did what: written by its own thread (service/audit.py)
@@ -88,7 +91,8 @@ class FleetService(Fleet):
         by, or with ``--lease refuse`` fail when another server holds it), start brokers and
         auctioneer."""
         self.open()
-        if not self.lease.acquire() and self.settings.lease == "refuse":
+        held = self.lease.acquire()
+        if not held and self.settings.lease == "refuse":
             other = self.lease.current()
             until = time.strftime("%H:%M:%S", time.localtime(other.expires_at)) if other else ""
             who = f"{other.holder} holds it until {until}" if other else "another server holds it"
@@ -98,6 +102,16 @@ class FleetService(Fleet):
                 f"another server dispatches on this database (the dispatcher lease: {who}); "
                 "stop it, or start this one with --lease standby to take over when it stops",
             )
+        try:  # the layout of this start (service/layouts.py); only a dispatcher replaces it
+            with self.writing() as s:
+                self.use_floor(choose_floor(self, s, self.requested_layout, may_replace=held))
+            if self.vda5050 is not None and self.plan.floor is not None:
+                self.vda5050.use_layout(self.plan.floor)  # orders of the layout's routes
+        except BaseException:
+            if held:
+                self._release_lease()
+            self.engine.dispose()
+            raise
         if threads:
             try:
                 self._start_threads()

@@ -84,6 +84,8 @@ def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
             Task.ability,
             Task.deadline,
             Task.create_at,
+            Task.start_node,
+            Task.end_node,
         )
         .where(Task.status == QUEUED)
         .order_by(Task.create_at, Task.seq)
@@ -92,7 +94,7 @@ def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
     if not tasks:
         return None
     robots = s.execute(
-        select(AMR.id, AMR.ability, AMR.x, AMR.y, AMR.bidder)
+        select(AMR.id, AMR.ability, AMR.x, AMR.y, AMR.bidder, AMR.node, AMR.next_node)
         .where(AMR.status.in_((IDLE, BUSY)), AMR.paused.is_(False))
         .order_by(AMR.seq)
     ).all()
@@ -101,26 +103,49 @@ def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
     held_n: dict[str, int] = {}
     last_end: dict[str, tuple[int, int]] = {}
     last_order: dict[str, int] = {}
+    last_node: dict[str, str | None] = {}
     for h in s.execute(
-        select(Task.robot_id, Task.end_x, Task.end_y, Task.hold_order)
+        select(Task.robot_id, Task.end_x, Task.end_y, Task.hold_order, Task.end_node)
         .where(Task.status.in_(HELD_STATES))
         .order_by(Task.hold_order, Task.seq)
     ):
         rid = str(h.robot_id)
         held_n[rid] = held_n.get(rid, 0) + 1
         last_end[rid] = (h.end_x, h.end_y)
+        last_node[rid] = h.end_node
         last_order[rid] = max(last_order.get(rid, 0), h.hold_order or 0)
     cap = run.queue + 1
     robots = [r for r in robots if held_n.get(r.id, 0) < cap]
     if not robots:
         return None
+    plan = fleet.plan
+    if plan.on_layout:  # tasks whose nodes the layout lacks wait (layouts.py fails them)
+        tasks = [x for x in tasks if plan.index(x.start_node) is not None]
+        tasks = [x for x in tasks if plan.index(x.end_node) is not None]
+        if not tasks:
+            return None
     a, k = len(robots), len(tasks)
-    pos = np.empty((a, 2), dtype=np.int64)
-    for j, r in enumerate(robots):
-        pos[j] = last_end.get(r.id, (round(r.x), round(r.y)))
+    if plan.on_layout:
+        # effective position: the end node of the last held task, else the node the robot
+        # drives to (or stands at), else the node nearest its position
+        pos = np.empty((a, 1), dtype=np.int64)
+        for j, r in enumerate(robots):
+            i = plan.index(last_node.get(r.id)) if r.id in last_node else None
+            i = i if i is not None else plan.index(r.next_node or r.node)
+            pos[j, 0] = i if i is not None else plan.nearest(r.x, r.y)
+        starts = [[plan.index(x.start_node)] for x in tasks]
+        ends = [[plan.index(x.end_node)] for x in tasks]
+    else:
+        pos = np.empty((a, 2), dtype=np.int64)
+        for j, r in enumerate(robots):
+            pos[j] = last_end.get(r.id, (round(r.x), round(r.y)))
+        starts = [[x.start_x, x.start_y] for x in tasks]
+        ends = [[x.end_x, x.end_y] for x in tasks]
+    width = pos.shape[1]
     t = int(fleet.steps(now))
     view = AuctionView(
-        grid=fleet.world.grid,
+        floor=plan.floor,
+        grid=plan.grid,
         t=t,
         queue_capacity=run.queue,
         agent_pos=pos,
@@ -128,10 +153,8 @@ def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
         agent_held=np.fromiter((held_n.get(r.id, 0) for r in robots), dtype=np.int64, count=a),
         agent_eligible=np.ones(a, dtype=bool),
         slot_valid=np.ones(k, dtype=bool),
-        task_start=np.asarray([(x.start_x, x.start_y) for x in tasks], dtype=np.int64).reshape(
-            k, 2
-        ),
-        task_end=np.asarray([(x.end_x, x.end_y) for x in tasks], dtype=np.int64).reshape(k, 2),
+        task_start=np.asarray(starts, dtype=np.int64).reshape(k, width),
+        task_end=np.asarray(ends, dtype=np.int64).reshape(k, width),
         task_ability=np.asarray([x.ability for x in tasks], dtype=np.int64),
         task_deadline=np.asarray([round(fleet.steps(x.deadline)) for x in tasks], dtype=np.int64),
         task_create=np.asarray([int(fleet.steps(x.create_at)) for x in tasks], dtype=np.int64),
@@ -146,14 +169,26 @@ def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
     )
 
 
-def _info(view: AuctionView, state: LiveState, k: int) -> protocol.TaskInfo:
+def _info(fleet: Fleet, view: AuctionView, state: LiveState, k: int) -> protocol.TaskInfo:
+    if view.floor is not None:  # node indices: the nodes' ids and rounded coordinates
+        a, b = fleet.plan.place_of(view.task_start[k, 0]), fleet.plan.place_of(view.task_end[k, 0])
+        ends: dict[str, object] = {
+            "start": (max(a.cell[0], 0), max(a.cell[1], 0)),
+            "end": (max(b.cell[0], 0), max(b.cell[1], 0)),
+            "start_node": a.node_id,
+            "end_node": b.node_id,
+        }
+    else:
+        ends = {
+            "start": (int(view.task_start[k, 0]), int(view.task_start[k, 1])),
+            "end": (int(view.task_end[k, 0]), int(view.task_end[k, 1])),
+        }
     return protocol.TaskInfo(
         id=state.task_ids[k],
-        start=(int(view.task_start[k, 0]), int(view.task_start[k, 1])),
-        end=(int(view.task_end[k, 0]), int(view.task_end[k, 1])),
         ability=int(view.task_ability[k]),
         deadline=int(view.task_deadline[k]),
         create=int(view.task_create[k]),
+        **ends,  # type: ignore[arg-type]
     )
 
 
@@ -211,6 +246,7 @@ def sub_view(view: AuctionView, rows: np.ndarray) -> AuctionView:
         task_deadline=view.task_deadline,
         task_create=view.task_create,
         max_steps=view.max_steps,
+        floor=view.floor,
     )
 
 
@@ -398,9 +434,10 @@ class Auctioneer:
                             t=state.view.t,
                             lookahead=fleet.run.lookahead,
                             queue=fleet.run.queue,
-                            grid=fleet.world.grid,
+                            grid=fleet.plan.grid,
                             horizon=fleet.settings.horizon,
                             tasks=infos,
+                            **fleet.plan.announce_extra(),
                         )
                     )
             if self._open is not None:  # until every on-board bidder has bid, at most the window
@@ -499,7 +536,7 @@ class Auctioneer:
                 fleet,
                 s,
                 [
-                    (_info(view, state, k), state.robot_ids[j], state.next_order[j])
+                    (_info(fleet, view, state, k), state.robot_ids[j], state.next_order[j])
                     for k, j in awards
                 ],
                 now,

@@ -616,7 +616,14 @@ class Brokers:
         if isinstance(msg, protocol.Register):
             try:
                 _, held, paused = robots.register(
-                    fleet, msg.robot, msg.name, msg.ability, msg.position, msg.battery, msg.bidder
+                    fleet,
+                    msg.robot,
+                    msg.name,
+                    msg.ability,
+                    msg.position,
+                    msg.battery,
+                    msg.bidder,
+                    node=msg.node,
                 )
             except robots.RobotIdTaken as exc:  # a VDA 5050 vehicle's id: the agent stops
                 self._reject("invalid", exc.message, msg.robot)
@@ -631,18 +638,28 @@ class Brokers:
                     heartbeat_s=fleet.settings.heartbeat_timeout_s / 4,
                     paused=paused,
                     tasks=held,
+                    **fleet.plan.registered_extra(),
                 ),
             )
         elif isinstance(msg, protocol.Heartbeat):
+            report = Report(
+                msg.position,
+                msg.battery,
+                msg.status,
+                msg.distance,
+                fleet.now(),
+                msg.tasks,
+                node=msg.node,
+                next_node=msg.next_node,
+                progress=msg.progress,
+            )
             try:
                 robots.check_position(fleet, msg.position)
+                robots.place_report(fleet, report)
             except Invalid as exc:
                 self._reject("invalid", exc.message, msg.robot)
                 return
-            self.heartbeats.put(
-                msg.robot,
-                Report(msg.position, msg.battery, msg.status, msg.distance, fleet.now(), msg.tasks),
-            )
+            self.heartbeats.put(msg.robot, report)
             self._reply(ident, protocol.HeartbeatAck())
         elif isinstance(msg, protocol.TaskUpdate):
             if msg.position is not None:

@@ -30,6 +30,7 @@ from fleetbid.core.bidders import load_bidder
 from fleetbid.core.dispatchers import Dispatcher
 from fleetbid.service.db.models import ServiceState
 from fleetbid.service.db.session import make_engine, make_sessionmaker, upgrade
+from fleetbid.service.floorplan import FloorPlan
 from fleetbid.service.settings import Settings
 
 
@@ -70,6 +71,9 @@ class Fleet:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self.world: WorldMap = load_map(settings.map)
+        # the floor: the grid of --map until the composition picks the layout of this start
+        # (service/layouts.py: --layout, or the one stored in the database)
+        self.plan = FloorPlan(self.world)
         self.step_s = settings.step_s or self.world.cell_size / settings.speed
         self.bidder_name, self.server_bidder = resolve_bidder(settings)
         self.engine = make_engine(settings.db)
@@ -112,6 +116,13 @@ class Fleet:
             s.commit()
         self.started_at = time.time()
         self.running = True
+
+    def use_floor(self, plan: FloorPlan) -> None:
+        """Dispatch on ``plan`` from now on; on a layout one step is the time for 1 m at the
+        fleet's speed (SPEC §10) unless ``--step-s`` says otherwise."""
+        self.plan = plan
+        if plan.on_layout:
+            self.step_s = self.settings.step_s or 1.0 / self.settings.speed
 
     def save_run_config(self) -> None:
         with self.session() as s:

@@ -10,7 +10,7 @@ distance of the completed tasks.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from sqlalchemy import func, select
@@ -26,6 +26,16 @@ def _opt(x: float) -> float | None:
     return None if math.isnan(x) else float(x)
 
 
+def _loaded(fleet: Fleet, r: Any) -> float:
+    """A task's loaded distance: Manhattan in cells on the grid; on a layout the travel time
+    of its route in steps (metres on lanes without a lower ``max_speed``)."""
+    plan = fleet.plan
+    a, b = plan.index(r.start_node), plan.index(r.end_node)
+    if plan.floor is not None and a is not None and b is not None:
+        return float(plan.floor.travel[a, b])
+    return float(abs(r.start_x - r.end_x) + abs(r.start_y - r.end_y))
+
+
 def live_metrics(fleet: Fleet) -> MetricsPublic:
     now = fleet.now()
     with fleet.session() as s:
@@ -39,6 +49,8 @@ def live_metrics(fleet: Fleet) -> MetricsPublic:
                 Task.start_y,
                 Task.end_x,
                 Task.end_y,
+                Task.start_node,
+                Task.end_node,
             ).where(Task.status == COMPLETED)
         ).all()
         counts = dict.fromkeys(TASK_STATES, 0)
@@ -55,7 +67,7 @@ def live_metrics(fleet: Fleet) -> MetricsPublic:
     ).reshape(n, 4)
     steps = (arr - fleet.epoch) / fleet.step_s
     create, deadline, assign, complete = steps.T
-    loaded = float(sum(abs(r.start_x - r.end_x) + abs(r.start_y - r.end_y) for r in rows))
+    loaded = float(sum(_loaded(fleet, r) for r in rows))
     delay = complete - deadline
     lead = complete - create
     late = delay > 0

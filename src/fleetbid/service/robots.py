@@ -65,6 +65,11 @@ class Report:
     distance: float
     at: float
     tasks: list[str] | None = None  # the task ids the robot says it holds (None: not said)
+    # on a layout: the node it stands at or last left, the node it drives to, the share of
+    # that edge behind it (:func:`place_report` fills them in)
+    node: str | None = None
+    next_node: str | None = None
+    progress: float | None = None
 
 
 class HeartbeatBuffer:
@@ -85,7 +90,13 @@ class HeartbeatBuffer:
 
 
 def _public(s: Session, robot: AMR) -> RobotPublic:
+    edge = None
+    if robot.node is not None and robot.next_node is not None:
+        edge = (robot.node, robot.next_node)
     return RobotPublic(
+        node=robot.node,
+        edge=edge,
+        progress=robot.progress,
         id=robot.id,
         name=robot.name,
         ability=robot.ability,
@@ -124,11 +135,40 @@ def get_robot(fleet: Fleet, robot_id: str) -> RobotPublic:
 
 def check_position(fleet: Fleet, position: tuple[float, float], field: str = "position") -> None:
     """``Invalid`` unless the position is finite and its cell on the map's grid (a robot far
-    off the grid overflowed the auction's int64 arrays and stopped every round: issue 8)."""
+    off the grid overflowed the auction's int64 arrays and stopped every round: issue 8); on a
+    layout, within a metre of the nodes' bounding box."""
     x, y = position
+    plan = fleet.plan
+    if plan.on_layout and math.isfinite(x) and math.isfinite(y):
+        if not plan.on_floor(x, y):
+            raise Invalid(field, f"position [{x}, {y}] is off layout {plan.map_id!r}")
+        return
     if not (math.isfinite(x) and math.isfinite(y) and fleet.world.on_grid((round(x), round(y)))):
         w, h = fleet.world.grid
         raise Invalid(field, f"position [{x}, {y}] is not on the {w} x {h} grid")
+
+
+def place_report(fleet: Fleet, rep: Report, field: str = "node") -> Report:
+    """A report placed on the layout: its nodes checked (``Invalid`` naming ``field`` for an
+    unknown one), a robot that names none standing at the node nearest its position. On the
+    grid the report as it is, without nodes."""
+    plan = fleet.plan
+    if not plan.on_layout:
+        rep.node = rep.next_node = None
+        rep.progress = None
+        return rep
+    for name, node in ((field, rep.node), (f"next_{field}", rep.next_node)):
+        if node is not None and plan.index(node) is None:
+            raise Invalid(name, f"no node {node!r} on layout {plan.map_id!r}")
+    if rep.node is None:
+        assert plan.layout is not None
+        rep.node = plan.layout.nodes[plan.nearest(*rep.position)].id
+        rep.next_node = None
+    if rep.next_node is None:
+        rep.progress = None
+    elif rep.progress is None:
+        rep.progress = 0.0
+    return rep
 
 
 class RobotIdTaken(Conflict):
@@ -201,11 +241,14 @@ def register(
     battery: float,
     bidder: str,
     transport: str = ZMQ,
+    node: str | None = None,
 ) -> tuple[RobotPublic, list[protocol.TaskInfo], bool]:
     """Add a robot, or bring a known one back (same agent index); ``(robot, held, paused)``.
+    On a layout it stands at ``node`` (default: the node nearest its position).
 
     :class:`RobotIdTaken` when the id belongs to a robot of another ``transport``."""
     check_position(fleet, position)
+    where = place_report(fleet, Report(position, battery, IDLE, 0.0, 0.0, node=node))
     with fleet.writing() as s:
         now = fleet.now()
         robot = claim_robot_id(s, robot_id, transport)
@@ -224,6 +267,7 @@ def register(
                 registered_at=now,
                 last_seen=now,
                 transport=transport,
+                node=where.node,
             )
             s.add(robot)
             s.flush()
@@ -235,6 +279,7 @@ def register(
             robot.name = name or robot.name
             robot.ability = ability
             robot.x, robot.y = position
+            robot.node, robot.next_node, robot.progress = where.node, None, None
             robot.battery = battery
             robot.bidder = bidder
             robot.last_seen = now
@@ -259,7 +304,14 @@ def register(
 
 def register_rest(fleet: Fleet, body: RobotCreate) -> RobotPublic:
     robot, _, _ = register(
-        fleet, body.id, body.name, body.ability, body.position, body.battery, bidder="server"
+        fleet,
+        body.id,
+        body.name,
+        body.ability,
+        body.position,
+        body.battery,
+        bidder="server",
+        node=body.node,
     )
     return robot
 
@@ -267,12 +319,20 @@ def register_rest(fleet: Fleet, body: RobotCreate) -> RobotPublic:
 def report_rest(fleet: Fleet, robot_id: str, body: RobotState) -> RobotPublic:
     """A robot that talks REST reports its state (counts as a heartbeat)."""
     check_position(fleet, body.position)
+    report = Report(
+        body.position,
+        body.battery,
+        body.status,
+        body.distance,
+        fleet.now(),
+        node=body.node,
+        next_node=body.next_node,
+        progress=body.progress,
+    )
+    place_report(fleet, report)
     with fleet.session() as s:
         _get(s, robot_id)
-    apply_reports(
-        fleet,
-        {robot_id: Report(body.position, body.battery, body.status, body.distance, fleet.now())},
-    )
+    apply_reports(fleet, {robot_id: report})
     return get_robot(fleet, robot_id)
 
 
@@ -321,6 +381,9 @@ def apply_reports(fleet: Fleet, reports: dict[str, Report]) -> dict[str, list[st
                     "b_distance": distance,
                     "b_status": new,
                     "b_last_seen": rep.at,
+                    "b_node": rep.node,
+                    "b_next_node": rep.next_node,
+                    "b_progress": rep.progress,
                 }
             )
         if params:
@@ -335,6 +398,9 @@ def apply_reports(fleet: Fleet, reports: dict[str, Report]) -> dict[str, list[st
                     distance=bindparam("b_distance"),
                     status=bindparam("b_status"),
                     last_seen=bindparam("b_last_seen"),
+                    node=bindparam("b_node"),
+                    next_node=bindparam("b_next_node"),
+                    progress=bindparam("b_progress"),
                 ),
                 params,
             )

@@ -42,6 +42,7 @@ Key = Annotated[
     AfterValidator(_not_a_dot_segment),
 ]
 Location = tuple[int, int] | str
+NodeKey = Annotated[str, Field(min_length=1, max_length=128)]
 Position = tuple[float, float]
 # Request bodies take strict numbers: JSON ``true``/``false`` were taken as 1 and 0 where a
 # number is expected (an integer is still a valid float).
@@ -70,6 +71,7 @@ class BasketIn(BaseModel):
 
 class TaskCreate(BaseModel):
     """``POST /api/tasks``. ``start``/``end``: a cell ``[x, y]`` or a station name of the map;
+    on a layout a station name or a node id (a cell ``[x, y]`` on ``grid:*`` layouts only);
     ``deadline``: a step of the service clock or an ISO 8601 time (default: create + the direct
     travel + the default slack); ``id``: a client key, idempotent; ``robot``: assign to this
     robot instead of auctioning the task."""
@@ -114,6 +116,11 @@ class TaskPublic(BaseModel):
     end: tuple[int, int]
     start_station: str | None
     end_station: str | None
+    # on a layout (SPEC §10): the nodes and their coordinates [m]; start/end are these rounded
+    start_node: str | None = None
+    end_node: str | None = None
+    start_xy: Position | None = None
+    end_xy: Position | None = None
     ability: int
     robot: str | None
     deadline: datetime
@@ -175,23 +182,36 @@ class RobotCreate(BaseModel):
     ability: Annotated[Int, Field(ge=0, le=2)] = 0
     position: PositionIn = (0.0, 0.0)
     battery: Annotated[Float, Field(ge=0, le=1)] = 1.0
+    node: NodeKey | None = None  # on a layout: where it stands (default: nearest node)
 
 
 class RobotState(BaseModel):
+    """A REST robot's report; on a layout ``position`` is in metres, with the node it stands
+    at or last left, the node it drives to and the share of that edge behind it."""
+
     model_config = ConfigDict(extra="forbid")
 
     position: PositionIn
     battery: Annotated[Float, Field(ge=0, le=1)] = 1.0
     status: Literal["idle", "busy", "paused"] = "idle"
     distance: Annotated[Float, Field(ge=0)] = 0.0
+    node: NodeKey | None = None
+    next_node: NodeKey | None = None
+    progress: Annotated[Float, Field(ge=0, le=1)] | None = None
 
 
 class RobotPublic(BaseModel):
+    """A robot; on a layout ``position`` is metric x/y, ``node`` the node it stands at or last
+    left, ``edge`` the ``[from, to]`` nodes it drives along and ``progress`` (0 … 1) how far."""
+
     id: str
     name: str
     ability: int
     position: Position
     cell: tuple[int, int]
+    node: str | None = None
+    edge: tuple[str, str] | None = None
+    progress: float | None = None
     battery: float
     distance: float
     status: str
@@ -390,6 +410,23 @@ class MapPublic(BaseModel):
     grid: tuple[int, int]
     cell_size: float
     stations: dict[str, tuple[int, int]]
+
+
+class LayoutPublic(BaseModel):
+    """``GET /api/layout``: the floor the service dispatches on (SPEC §10). ``layout`` is
+    fleetbid's layout JSON (docs/layouts.md); on the grid of ``--map`` (no layout stored)
+    ``map_id`` is ``grid:WxH``, ``version`` ``None`` and the map's stations are stations of
+    kind ``both``."""
+
+    map_id: str = Field(description="The layout's mapId (VDA 5050 orders carry it).")
+    version: int | None = Field(description="Its version in the database (1, 2, …).")
+    source: str | None = Field(description="The --layout it was loaded from.")
+    loaded_at: str | None = Field(description="When this version was stored (ISO 8601).")
+    grid: tuple[int, int] | None = Field(description="W, H when the nodes are grid cells.")
+    nodes: int
+    edges: int
+    stations: int
+    layout: dict[str, Any]
 
 
 class TokenCreate(BaseModel):

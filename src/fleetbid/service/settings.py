@@ -70,6 +70,14 @@ class Settings(BaseSettings):
     map: Path | None = Field(
         None, description="Map JSON (grid, cell_size, stations); default 10 x 10."
     )
+    layout: str | None = Field(
+        None,
+        description=(
+            "Floor layout: grid:WxH, a shipped name (fleetbid-warehouse, mapd-warehouse) or a "
+            "file (.json, LIF .json, MovingAI .map); stored in the database, which keeps it "
+            "for later starts. Excludes --map."
+        ),
+    )
     speed: float = Field(
         TURTLEBOT3_SPEED, gt=0, description="Robot speed [m/s] (TurtleBot3: 0.26)."
     )
@@ -208,6 +216,14 @@ class Settings(BaseSettings):
                 raise ValueError("curve_clients: needs --curve-secret-key (CURVE is off)")
             if not Path(self.curve_clients).is_dir():
                 raise ValueError(f"curve_clients: no such folder {str(self.curve_clients)!r}")
+        return self
+
+    @model_validator(mode="after")
+    def _one_floor(self) -> Settings:
+        if self.layout is not None and self.map is not None:
+            raise ValueError(
+                "layout: excludes --map (a grid map is the layout grid:WxH): give one of them"
+            )
         return self
 
     @model_validator(mode="after")

@@ -16,7 +16,7 @@ import json
 import uuid
 from collections.abc import Sequence
 from datetime import UTC, datetime
-from typing import cast
+from typing import Any, cast
 
 from sqlalchemy import Table, bindparam, func, insert, select, update
 from sqlalchemy.orm import Session
@@ -41,6 +41,7 @@ from fleetbid.service.db.models import (
 )
 from fleetbid.service.errors import Conflict, Invalid, NotFound
 from fleetbid.service.fleet import Fleet
+from fleetbid.service.floorplan import Place
 from fleetbid.service.schemas import (
     AssignmentPublic,
     BasketPublic,
@@ -116,14 +117,18 @@ def transition(
 
 def task_info(fleet: Fleet, task: Task) -> protocol.TaskInfo:
     status = task.status if task.status in (QUEUED, ASSIGNED, PICKED_UP) else QUEUED
+    extra = {}
+    if task.start_node is not None:  # on a layout: the nodes, and cells that are never < 0
+        extra = {"start_node": task.start_node, "end_node": task.end_node}
     return protocol.TaskInfo(
         id=task.id,
-        start=(task.start_x, task.start_y),
-        end=(task.end_x, task.end_y),
+        start=(max(task.start_x, 0), max(task.start_y, 0)),
+        end=(max(task.end_x, 0), max(task.end_y, 0)),
         ability=task.ability,
         deadline=round(fleet.steps(task.deadline)),
         create=int(fleet.steps(task.create_at)),
         status=status,  # type: ignore[arg-type]
+        **extra,
     )
 
 
@@ -150,6 +155,7 @@ def to_public(fleet: Fleet, s: Session, task: Task) -> TaskPublic:
         end=(task.end_x, task.end_y),
         start_station=task.start_station,
         end_station=task.end_station,
+        **_nodes(fleet, task),
         ability=task.ability,
         robot=task.robot_id,
         deadline=iso(task.deadline),  # type: ignore[arg-type]
@@ -167,6 +173,22 @@ def to_public(fleet: Fleet, s: Session, task: Task) -> TaskPublic:
         ),
         basket=basket,
     )
+
+
+def _nodes(fleet: Fleet, task: Task) -> dict[str, Any]:
+    """A task's nodes on a layout and their coordinates [m] (the stored, rounded ones when the
+    node is no longer on the layout); nothing on the grid."""
+    if task.start_node is None:
+        return {}
+    out: dict[str, Any] = {"start_node": task.start_node, "end_node": task.end_node}
+    for prefix, node_id in (("start", task.start_node), ("end", task.end_node)):
+        place = fleet.plan.node_place(node_id) if node_id is not None else None
+        xy = place.xy if place is not None else None
+        out[f"{prefix}_xy"] = xy or (
+            float(getattr(task, f"{prefix}_x")),
+            float(getattr(task, f"{prefix}_y")),
+        )
+    return out
 
 
 def _get(s: Session, task_id: str) -> Task:
@@ -243,11 +265,9 @@ def held_tasks(s: Session, robot_id: str) -> Sequence[Task]:
 _LATEST = datetime(9999, 1, 1, tzinfo=UTC).timestamp()
 
 
-def _deadline(
-    fleet: Fleet, body: TaskCreate, now: float, start: tuple[int, int], end: tuple[int, int]
-) -> float:
+def _deadline(fleet: Fleet, body: TaskCreate, now: float, start: Place, end: Place) -> float:
     if body.deadline is None:
-        travel = abs(start[0] - end[0]) + abs(start[1] - end[1])
+        travel = fleet.plan.travel(start, end)  # Manhattan on the grid
         return now + (travel + fleet.settings.default_slack) * fleet.step_s
     if isinstance(body.deadline, datetime):
         dl = body.deadline if body.deadline.tzinfo else body.deadline.replace(tzinfo=UTC)
@@ -272,15 +292,24 @@ def _canonical(body: TaskCreate) -> str:
 def create_task(fleet: Fleet, body: TaskCreate) -> tuple[TaskPublic, bool]:
     """Validate and store a task; ``(task, created)``. A repeated client id returns the stored
     task (``created`` False) if the request is the same, else ``Conflict``."""
+    plan = fleet.plan
     try:
-        start, start_station = fleet.world.resolve(body.start)
+        here = plan.resolve(body.start)
     except ValueError as exc:
         raise Invalid("start", str(exc)) from None
     try:
-        end, end_station = fleet.world.resolve(body.end)
+        there = plan.resolve(body.end)
     except ValueError as exc:
         raise Invalid("end", str(exc)) from None
-    if start == end:
+    start, start_station, end, end_station = here.cell, here.station, there.cell, there.station
+    if here.node is not None:
+        if here.node == there.node:
+            raise Invalid("end", f"is the start's node {here.node_id!r}")
+        try:
+            plan.check_pair(here, there)
+        except ValueError as exc:
+            raise Invalid("end", f"{exc} on layout {plan.map_id!r}") from None
+    elif start == end:
         raise Invalid("end", f"equals start [{start[0]}, {start[1]}]")
     request = _canonical(body)
     with fleet.writing() as s:
@@ -295,7 +324,7 @@ def create_task(fleet: Fleet, body: TaskCreate) -> tuple[TaskPublic, bool]:
             have = "no robot is registered" if top is None else f"the highest is {top}"
             raise Invalid("ability", f"no registered robot has ability >= {body.ability} ({have})")
         now = fleet.now()
-        deadline = _deadline(fleet, body, now, start, end)
+        deadline = _deadline(fleet, body, now, here, there)
         robot = None
         if body.robot is not None:
             robot = _assignable_robot(s, body.robot, body.ability, "robot")
@@ -315,6 +344,8 @@ def create_task(fleet: Fleet, body: TaskCreate) -> tuple[TaskPublic, bool]:
             end_y=end[1],
             start_station=start_station,
             end_station=end_station,
+            start_node=here.node_id,
+            end_node=there.node_id,
             ability=body.ability,
             deadline=deadline,
             create_at=now,

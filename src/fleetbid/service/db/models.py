@@ -9,6 +9,7 @@ the service clock. The schema changes only by migration (``service/migrations``)
 from __future__ import annotations
 
 from sqlalchemy import Boolean, Double, ForeignKey, Index, Integer, String, Text
+from sqlalchemy.dialects import mysql
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 
@@ -62,6 +63,11 @@ class AMR(Base):
     last_seen: Mapped[float] = mapped_column(Double)
     # the transport that owns the id (TRANSPORTS): refused to the other; commands go by it
     transport: Mapped[str] = mapped_column(String(16), default="zmq", server_default="zmq")
+    # on a layout (SPEC §10): the node it is at or last left, the node it drives to, and the
+    # share of that edge behind it (0 … 1); x, y are then metres. None on the grid.
+    node: Mapped[str | None] = mapped_column(String(128))
+    next_node: Mapped[str | None] = mapped_column(String(128))
+    progress: Mapped[float | None] = mapped_column(Double)
 
 
 class Basket(Base):
@@ -112,6 +118,10 @@ class Task(Base):
     hold_order: Mapped[int | None] = mapped_column(Integer)  # place in the holder's queue
     basket_id: Mapped[int | None] = mapped_column(ForeignKey("basket.id"))
     request: Mapped[str] = mapped_column(Text)  # canonical JSON of the request (idempotency)
+    # on a layout: the nodes it starts and ends at (start_x … end_y: their coordinates, rounded,
+    # for display); None on the grid
+    start_node: Mapped[str | None] = mapped_column(String(128))
+    end_node: Mapped[str | None] = mapped_column(String(128))
 
 
 class AuctionRound(Base):
@@ -229,3 +239,20 @@ class ServiceLease(Base):
     acquired_at: Mapped[float] = mapped_column(Double)
     renewed_at: Mapped[float] = mapped_column(Double)
     expires_at: Mapped[float] = mapped_column(Double)
+
+
+#: A layout's JSON runs to hundreds of kilobytes: MariaDB's TEXT holds 64 KiB, LONGTEXT 4 GiB.
+LONG_TEXT = Text().with_variant(mysql.LONGTEXT(), "mysql", "mariadb")
+
+
+class LayoutVersion(Base):
+    """A floor layout the service was started on (SPEC §10), one row a version; the newest is
+    the current one. ``data``: fleetbid's layout JSON; ``source``: the ``--layout`` it came from."""
+
+    __tablename__ = "layout"
+
+    version: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    map_id: Mapped[str] = mapped_column(String(128))
+    source: Mapped[str] = mapped_column(String(255))
+    data: Mapped[str] = mapped_column(LONG_TEXT)
+    loaded_at: Mapped[float] = mapped_column(Double)

@@ -28,6 +28,7 @@ from fleetbid.service.db.models import (
 )
 from fleetbid.service.robots import Report, apply_reports
 from fleetbid.service.tasks import held_tasks, log_event
+from fleetbid.service.vda5050.layout_orders import LayoutNodes, place_vehicle
 from fleetbid.service.vda5050.link import VehicleLink
 from fleetbid.service.vda5050.vehicles import (
     FACTSHEET_RETRY_S,
@@ -146,7 +147,10 @@ class FleetSide:
         assert st is not None
         pos = v.last_cell or cell_position(self.nodes, st) or (0.0, 0.0)
         cell = here(self.nodes, v)
-        if cell is not None and not self.fleet.world.on_grid((round(pos[0]), round(pos[1]))):
+        if isinstance(self.nodes, LayoutNodes):  # metres; off the floor: its nearest node
+            if cell is not None and not self.fleet.plan.on_floor(*pos):
+                pos = (float(cell[0]), float(cell[1]))
+        elif cell is not None and not self.fleet.world.on_grid((round(pos[0]), round(pos[1]))):
             pos = (float(cell[0]), float(cell[1]))  # off the map: its nearest cell (issue 8)
         try:
             robots.register(
@@ -237,6 +241,14 @@ class FleetSide:
                 return
             task_id, status = task.id, task.status
             start, end = (task.start_x, task.start_y), (task.end_x, task.end_y)
+            if isinstance(self.nodes, LayoutNodes):  # the nodes' coordinates, the master's cells
+                here_at = (
+                    self.nodes.cell(task.start_node or ""),
+                    self.nodes.cell(task.end_node or ""),
+                )
+                if here_at[0] is None or here_at[1] is None:
+                    return  # not on this layout: the layout change fails it
+                start, end = here_at  # type: ignore[assignment]
         self.link.send_order(
             v, task_id, cell, start, end, picked=status == PICKED_UP, deviation=deviation
         )
@@ -274,6 +286,8 @@ class FleetSide:
                 distance=v.distance,
                 at=self.fleet.now(),
             )
+            if isinstance(self.nodes, LayoutNodes):  # on a layout: its last node, and where to
+                reports[v.robot_id] = place_vehicle(self.nodes, st, reports[v.robot_id])
         apply_reports(self.fleet, reports)
         idle = [
             v

@@ -15,6 +15,7 @@ from pydantic import BaseModel
 from fleetbid.contracts.vda5050 import models as m
 from fleetbid.contracts.vda5050.mapping import NodeMap, build_order
 from fleetbid.contracts.vda5050.topics import HeaderIds, Topics
+from fleetbid.service.vda5050.layout_orders import LayoutNodes, build_layout_order
 from fleetbid.service.vda5050.vehicles import (
     START_DEVIATION_M,
     ActiveOrder,
@@ -54,20 +55,37 @@ class VehicleLink:
         its deviation range (trivially reachable, 6.6.3.1) when it stands between nodes."""
         order_id = f"{task_id}~{uuid.uuid4().hex[:6]}"
         header_id = self.header_ids.next(v.manufacturer, v.serial, "order")
-        order = build_order(
-            self.nodes,
-            header_id=header_id,
-            manufacturer=v.manufacturer,
-            serial=v.serial,
-            order_id=order_id,
-            task_id=task_id,
-            here=here,
-            start=start,
-            end=end,
-            picked=picked,
-            version=v.version,
-            start_deviation=deviation,
-        )
+        nodes = self.nodes
+        if isinstance(nodes, LayoutNodes):  # the real route, the layout's node ids and mapId
+            order = build_layout_order(
+                nodes,
+                header_id=header_id,
+                manufacturer=v.manufacturer,
+                serial=v.serial,
+                order_id=order_id,
+                task_id=task_id,
+                here=nodes.node_id(here),
+                start=nodes.node_id(start),
+                end=nodes.node_id(end),
+                picked=picked,
+                version=v.version,
+                start_deviation=deviation,
+            )
+        else:
+            order = build_order(
+                nodes,
+                header_id=header_id,
+                manufacturer=v.manufacturer,
+                serial=v.serial,
+                order_id=order_id,
+                task_id=task_id,
+                here=here,
+                start=start,
+                end=end,
+                picked=picked,
+                version=v.version,
+                start_deviation=deviation,
+            )
         stale = frozenset(error_key(e) for e in v.state.errors) if v.state else frozenset()
         v.order = ActiveOrder(
             order_id,

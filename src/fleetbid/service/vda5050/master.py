@@ -50,8 +50,10 @@ from fleetbid.contracts.errors import ConfigError
 from fleetbid.contracts.mqtt import make_client, parse_mqtt_url
 from fleetbid.contracts.vda5050.mapping import NodeMap, load_node_map
 from fleetbid.contracts.vda5050.topics import Topics
+from fleetbid.core.floor import Floor
 from fleetbid.service.settings import secret
 from fleetbid.service.vda5050.fleetside import FleetSide
+from fleetbid.service.vda5050.layout_orders import LayoutNodes
 from fleetbid.service.vda5050.link import VehicleLink
 from fleetbid.service.vda5050.messages import MessageHandler
 from fleetbid.service.vda5050.vehicles import (
@@ -129,6 +131,12 @@ class MasterController:
         self._inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    def use_layout(self, floor: Floor) -> None:
+        """The service runs on a layout: orders carry its routes, node ids and mapId
+        (:mod:`.layout_orders`). Called before :meth:`start`."""
+        nodes = LayoutNodes(floor)
+        self.nodes = self.link.nodes = self.side.nodes = self.messages.nodes = nodes
 
     # ------------------------------------------------------------------ life cycle
 

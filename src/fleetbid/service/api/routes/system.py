@@ -25,6 +25,7 @@ from fleetbid.service.schemas import (
     BrokerHealth,
     DatabaseHealth,
     HealthPublic,
+    LayoutPublic,
     LeaseHealth,
     MapPublic,
     MetricsPublic,
@@ -122,6 +123,28 @@ def metrics(fleet: FleetDep) -> MetricsPublic:
 @router.get("/map", response_model=MapPublic, dependencies=[VIEWER_RULE])
 def get_map(fleet: FleetDep) -> MapPublic:
     return MapPublic.model_validate(fleet.world.to_json())
+
+
+@router.get("/layout", response_model=LayoutPublic, dependencies=[VIEWER_RULE])
+def get_layout(fleet: FleetDep) -> LayoutPublic:
+    """The floor layout the service dispatches on, as fleetbid's layout JSON, with its
+    version and mapId (the grid of ``--map`` as ``grid:WxH`` when no layout is stored)."""
+    from fleetbid.service.layouts import loaded_at
+
+    plan = fleet.plan
+    data = plan.layout_json()
+    stored = loaded_at(fleet, plan.version)
+    return LayoutPublic(
+        map_id=plan.map_id,
+        version=plan.version,
+        source=plan.source,
+        loaded_at=None if stored is None else iso(stored),
+        grid=(data["grid"][0], data["grid"][1]) if data.get("grid") else None,
+        nodes=len(data["nodes"]),
+        edges=len(data["edges"]),
+        stations=sum(1 for n in data["nodes"] if "station" in n),
+        layout=data,
+    )
 
 
 @router.get("/health", response_model=HealthPublic, dependencies=[VIEWER_RULE])
