@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from fleetbid.core.layout.lif import (
 from fleetbid.core.layout.load import load_layout, shipped_names
 from fleetbid.core.layout.model import UNREACHABLE, Edge, Layout, LayoutError, Node, Station
 from fleetbid.core.layout.movingai import parse_map, read_movingai
+from support.common import unavailable
 
 SCHEMAS = Path(__file__).resolve().parent / "schemas" / "lif"
 SHIPPED = design.SHIPPED
@@ -610,10 +612,35 @@ def test_shipped__mapd_warehouse_is_the_benchmark_map():
     assert (shipped.nodes, shipped.edges, shipped.grid) == (direct.nodes, direct.edges, direct.grid)
 
 
+def _shared_data() -> Path | None:
+    """The project's shared/data beside this checkout, or beside the repository it was cloned
+    from (CI runs in a fresh clone elsewhere)."""
+    checkout = Path(__file__).resolve().parents[2]
+    places = [checkout.parent]
+    try:
+        origin = subprocess.run(
+            ["git", "-C", str(checkout), "remote", "get-url", "origin"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        origin = ""
+    if origin and "://" not in origin and Path(origin).is_dir():
+        places.append(Path(origin).resolve().parent)
+    for place in places:
+        if (place / "shared" / "data" / "warehouse.map").is_file():
+            return place / "shared" / "data"
+    return None
+
+
 def test_shipped__mapd_copies_match_the_shared_data():
-    shared = Path(__file__).resolve().parents[3] / "shared" / "data"
-    if not (shared / "warehouse.map").is_file():
-        pytest.skip("no shared/data beside this checkout")
+    shared = _shared_data()
+    if shared is None:
+        unavailable(
+            "no shared/data beside this checkout or its origin",
+            "the MAPD warehouse benchmark files are compared with the project's shared/data",
+        )
     assert MAP.read_bytes() == (shared / "warehouse.map").read_bytes()
     assert PD.read_bytes() == (shared / "warehouse.map.pd").read_bytes()
 

@@ -210,8 +210,10 @@ def test_rules__the_odometer_never_runs_backwards(
 
 
 def test_rules__a_robot_killed_carrying_a_load_raises_one_operator_alert(tmp_path: Path) -> None:
+    # the loss timeout well beyond the heartbeat's, so that the test sees the robot offline
+    # before the alert is due even when a loaded machine polls late
     live = Live(
-        f"sqlite:///{tmp_path / 'fleet.db'}", heartbeat_timeout_s=1.0, load_loss_timeout_s=1.5
+        f"sqlite:///{tmp_path / 'fleet.db'}", heartbeat_timeout_s=1.0, load_loss_timeout_s=4.0
     )
     procs = RobotProcs(tmp_path, cell_s=0.4)
     try:

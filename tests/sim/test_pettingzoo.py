@@ -254,3 +254,29 @@ def test_render__rgb_array_frame() -> None:
     env.close()
     with pytest.warns(UserWarning, match="render_mode"):
         assert small_env().render() is None
+
+
+def test_env__on_a_floor_layout_passes_the_checkers_and_matches_the_reference() -> None:
+    """SPEC §10: the adapter runs the reference on a layout unchanged — PettingZoo's checker,
+    the core observation (travel times) every step, and a fifo episode equal to the reference."""
+    cfg = EnvConfig(layout="fleetbid-warehouse", num_agents=3, num_tasks=8, lookahead=2, queue=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parallel_api_test(make_env(cfg), num_cycles=300)
+    env = make_env(cfg)
+    obs, _ = env.reset(seed=4, options={"episode": 1})
+    assert env.sim.floor is not None and env.sim.view().agent_pos.shape == (3, 1)  # nodes
+    rng = np.random.default_rng(0)
+    while env.agents:
+        want = observe(env.sim.view())
+        for j, a in enumerate(env.possible_agents):
+            assert np.array_equal(obs[a]["observation"], want[j])
+            assert env.observation_space(a).contains(obs[a])
+        bids = fifo_bids(env.sim.view(), rng)
+        obs, _, terms, _, infos = env.step({a: bids[j] for j, a in enumerate(env.possible_agents)})
+    ref = ReferenceSim(generate(cfg, 4, 1), cfg.lookahead, cfg.queue, cfg.horizon)
+    ref_rng = np.random.default_rng(0)
+    ref.run(lambda view: fifo_bids(view, ref_rng))
+    want_metrics = reference_metrics(ref)
+    assert want_metrics["completed"] == 8 and all(terms.values())
+    assert infos[env.possible_agents[0]]["metrics"] == want_metrics
