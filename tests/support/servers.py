@@ -30,7 +30,10 @@ CELL_S = 0.05
 FAST: dict[str, Any] = {
     "tick_s": 0.05,
     "bid_window_s": 0.05,
-    "heartbeat_timeout_s": 1.0,
+    # 15 missed heartbeats of the test robots (0.2 s): a loaded 2-core machine running two test
+    # workers once stalled a server in a test process for over a second, and every robot went
+    # offline mid-task; tests of the timeout itself set their own (1.0 s)
+    "heartbeat_timeout_s": 3.0,
     "step_s": CELL_S,
 }
 #: the header a client of the API sends so that body-less state changes (pause, cancel, …)
