@@ -109,6 +109,21 @@ def drop_id(order_id: str) -> str:
     return f"{order_id}:drop"
 
 
+def node_actions(order_id: str, task_id: str, pick: bool, drop: bool) -> list[m.Action]:
+    """The actions of one order node: the task's ``pick`` and/or ``drop`` (HARD, ``loadId``)."""
+    param = [m.ActionParameter(key="loadId", value=task_id)]
+    return [
+        m.Action(
+            actionType=kind,
+            actionId=make_id(order_id),
+            blockingType="HARD",
+            actionParameters=param,
+        )
+        for kind, make_id, wanted in (("pick", pick_id, pick), ("drop", drop_id, drop))
+        if wanted
+    ]
+
+
 def build_order(
     nodes: NodeMap,
     *,
@@ -133,29 +148,10 @@ def build_order(
     allowedDeviationXY (the vehicle must be in its deviation range, VDA 5050 6.6.3.1)."""
     path = grid_path(here, end) if picked else grid_path(here, start) + grid_path(start, end)[1:]
     start_at = -1 if picked else len(grid_path(here, start)) - 1
-    param = [m.ActionParameter(key="loadId", value=task_id)]
     node_list: list[m.Node] = []
     edge_list: list[m.Edge] = []
     for i, cell in enumerate(path):
-        actions: list[m.Action] = []
-        if i == start_at:
-            actions.append(
-                m.Action(
-                    actionType="pick",
-                    actionId=pick_id(order_id),
-                    blockingType="HARD",
-                    actionParameters=param,
-                )
-            )
-        if i == len(path) - 1:
-            actions.append(
-                m.Action(
-                    actionType="drop",
-                    actionId=drop_id(order_id),
-                    blockingType="HARD",
-                    actionParameters=param,
-                )
-            )
+        actions = node_actions(order_id, task_id, i == start_at, i == len(path) - 1)
         node_list.append(
             m.Node(
                 nodeId=nodes.node_id(cell),

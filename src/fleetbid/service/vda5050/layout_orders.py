@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from fleetbid.contracts.vda5050 import models as m
-from fleetbid.contracts.vda5050.mapping import NodeMap, drop_id, pick_id
+from fleetbid.contracts.vda5050.mapping import NodeMap, node_actions
 from fleetbid.core.floor import Floor
 from fleetbid.core.layout import Layout
 from fleetbid.service.robots import Report
@@ -108,29 +108,10 @@ def build_layout_order(
     else:
         first = floor.route(a, s)
         path, start_at = first + floor.route(s, e)[1:], len(first) - 1
-    param = [m.ActionParameter(key="loadId", value=task_id)]
     node_list: list[m.Node] = []
     edge_list: list[m.Edge] = []
     for i, u in enumerate(path):
-        actions: list[m.Action] = []
-        if i == start_at:
-            actions.append(
-                m.Action(
-                    actionType="pick",
-                    actionId=pick_id(order_id),
-                    blockingType="HARD",
-                    actionParameters=param,
-                )
-            )
-        if i == len(path) - 1:
-            actions.append(
-                m.Action(
-                    actionType="drop",
-                    actionId=drop_id(order_id),
-                    blockingType="HARD",
-                    actionParameters=param,
-                )
-            )
+        actions = node_actions(order_id, task_id, i == start_at, i == len(path) - 1)
         node = layout.nodes[u]
         node_list.append(
             m.Node(

@@ -56,36 +56,21 @@ class VehicleLink:
         order_id = f"{task_id}~{uuid.uuid4().hex[:6]}"
         header_id = self.header_ids.next(v.manufacturer, v.serial, "order")
         nodes = self.nodes
+        common: dict[str, Any] = {
+            "header_id": header_id,
+            "manufacturer": v.manufacturer,
+            "serial": v.serial,
+            "order_id": order_id,
+            "task_id": task_id,
+            "picked": picked,
+            "version": v.version,
+            "start_deviation": deviation,
+        }
         if isinstance(nodes, LayoutNodes):  # the real route, the layout's node ids and mapId
-            order = build_layout_order(
-                nodes,
-                header_id=header_id,
-                manufacturer=v.manufacturer,
-                serial=v.serial,
-                order_id=order_id,
-                task_id=task_id,
-                here=nodes.node_id(here),
-                start=nodes.node_id(start),
-                end=nodes.node_id(end),
-                picked=picked,
-                version=v.version,
-                start_deviation=deviation,
-            )
+            ids = (nodes.node_id(here), nodes.node_id(start), nodes.node_id(end))
+            order = build_layout_order(nodes, here=ids[0], start=ids[1], end=ids[2], **common)
         else:
-            order = build_order(
-                nodes,
-                header_id=header_id,
-                manufacturer=v.manufacturer,
-                serial=v.serial,
-                order_id=order_id,
-                task_id=task_id,
-                here=here,
-                start=start,
-                end=end,
-                picked=picked,
-                version=v.version,
-                start_deviation=deviation,
-            )
+            order = build_order(nodes, here=here, start=start, end=end, **common)
         stale = frozenset(error_key(e) for e in v.state.errors) if v.state else frozenset()
         v.order = ActiveOrder(
             order_id,
