@@ -69,6 +69,10 @@ EPISODE_METRICS: tuple[str, ...] = (
     "throughput",
     "service_time",
 )
+#: SPEC §10's metrics of an episode with traffic on (absent with traffic off): steps robots
+#: with a target stood still because of traffic, per completed task; conflicts the replay
+#: checker found in the episode's moves (always 0).
+TRAFFIC_METRICS: tuple[str, ...] = ("wait_steps_mean", "conflicts")
 #: ``seed_S/tasks.csv``: one row per task of a finished training episode (report Tables 9–10).
 TASK_COLUMNS = (
     "episode",

@@ -108,12 +108,14 @@ from fleetbid.sim.env_ops import lookahead_auction_jax as lookahead_auction_jax
 from fleetbid.sim.env_ops import put as _put
 from fleetbid.sim.env_ops import take as _take
 from fleetbid.sim.env_ops import winners_of as _winners
+from fleetbid.sim.env_traffic import initial_state, traffic_move
 from fleetbid.sim.env_types import EnvParams as EnvParams  # re-exported: env.EnvState etc.
 from fleetbid.sim.env_types import EnvShape as EnvShape
 from fleetbid.sim.env_types import EnvState as EnvState
 from fleetbid.sim.env_types import FloorArrays as FloorArrays
 from fleetbid.sim.env_types import InstanceArrays as InstanceArrays
 from fleetbid.sim.env_types import Policy as Policy
+from fleetbid.sim.env_types import RoadArrays as RoadArrays
 from fleetbid.sim.env_types import View as View
 from fleetbid.sim.reference import COMPLETE_REWARD, LATE_PENALTY, MOVE_COST, TEAM_REWARD, UNSET
 
@@ -189,8 +191,18 @@ def reset(inst: InstanceArrays, params: EnvParams) -> EnvState:
         truncated=jnp.broadcast_to(params.max_steps <= 0, batch),
         edge_next=None if floor is None else full((num_agents,), UNSET),
         edge_left=None if floor is None else full((num_agents,), 0),
+        traffic=_traffic_start(params, batch),
     )
     return _refill(state)
+
+
+def _traffic_start(params: EnvParams, batch: tuple[int, ...]) -> Any:
+    """The planner's state at ``t = 0`` with traffic on, else None."""
+    if not params.shape.traffic:
+        return None
+    if params.roads is None or params.traffic_tie is None or params.traffic_salt is None:
+        raise ValueError("traffic: params need the road graph and tie-breakers (make_params)")
+    return initial_state(params.roads, params.traffic_tie, params.traffic_salt)
 
 
 def held(state: EnvState) -> Array:
@@ -204,7 +216,10 @@ def effective_position(state: EnvState) -> Array:
     tail = jnp.where(places == state.queue_len[:, None] - 1, state.queue, 0).sum(axis=1)
     last = jnp.where(state.queue_len > 0, tail, state.current)
     end = _take(state.inst.task_end, last)
-    return jnp.where((last >= 0)[:, None], end, state.agent_pos)
+    own = state.agent_pos
+    if state.edge_next is not None:  # an idle robot pushed onto an edge: where it arrives
+        own = jnp.where((state.edge_next >= 0)[:, None], state.edge_next[:, None], own)
+    return jnp.where((last >= 0)[:, None], end, own)
 
 
 def global_queue(state: EnvState) -> Array:
@@ -376,26 +391,51 @@ def step(state: EnvState, bids: Array) -> tuple[EnvState, Array]:
     queue_len = queue_len - start_now
     task_start, task_end = _take(inst.task_start, current), _take(inst.task_end, current)
     pickup_now = start_now & (state.agent_pos == task_start).all(axis=1)
+    if state.edge_next is not None:  # on a node, not on an edge pushed aside (traffic on)
+        pickup_now = pickup_now & (state.edge_next < 0)
     loaded = jnp.where(start_now, pickup_now, state.loaded)
 
     # 4. move one cell (a step along the route on a layout); pickup or completion on arrival
     moving = active & (current >= 0)
     target = jnp.where(loaded[:, None], task_end, task_start)
     edge: dict[str, Any] = {}
+    stepped = moving  # robots that move this step (one step of distance, the move cost)
     if params.floor is None:
         pos = jnp.where(moving[:, None], _step_toward(state.agent_pos, target), state.agent_pos)
+    elif params.shape.traffic:
+        assert params.roads is not None and state.traffic is not None
+        assert state.edge_next is not None and state.edge_left is not None
+        goal = jnp.where(moving, target[:, 0], UNSET)
+        node, edge["edge_next"], edge["edge_left"], stepped, reached, edge["traffic"] = (
+            traffic_move(
+                params.roads,
+                params.floor.travel,
+                state.agent_pos[:, 0],
+                state.edge_next,
+                state.edge_left,
+                state.traffic,
+                goal,
+                loaded & moving,
+                inst.agent_mask,
+                t,
+                active,
+            )
+        )
+        pos = node[:, None]
     else:
         assert state.edge_next is not None and state.edge_left is not None
         pos, edge["edge_next"], edge["edge_left"] = move_on_floor(
             params.floor, state.agent_pos, target, moving, state.edge_next, state.edge_left
         )
     arrived = moving & (pos == target).all(axis=1)
+    if params.shape.traffic:
+        arrived = arrived & reached
     picked = arrived & ~loaded
     finished = arrived & loaded
     late = finished & (t + 1 > _take(inst.task_deadline, current))
     n_finished = finished.sum(axis=0, dtype=I32)
     reward = (
-        MOVE * moving + COMPLETE * finished + LATE * late + TEAM * n_finished * inst.agent_mask
+        MOVE * stepped + COMPLETE * finished + LATE * late + TEAM * n_finished * inst.agent_mask
     ).astype(I32)
 
     pickup_idx = jnp.where(pickup_now | picked, current, num_tasks)
@@ -409,7 +449,7 @@ def step(state: EnvState, bids: Array) -> tuple[EnvState, Array]:
         loaded=(loaded | picked) & ~finished,
         queue=queue.astype(I32),
         queue_len=queue_len.astype(I32),
-        distance=(state.distance + moving).astype(I32),
+        distance=(state.distance + stepped).astype(I32),
         reward=state.reward + reward,
         lookahead=lookahead.astype(I32),
         completed=(state.completed + n_finished).astype(I32),
@@ -520,7 +560,7 @@ def sharded_run_episode(
     mesh = Mesh(np.asarray(devs, dtype=object), ("batch",))
 
     def is_floor(x: Any) -> bool:
-        return isinstance(x, FloorArrays)
+        return isinstance(x, FloorArrays | RoadArrays)
 
     def specs(state: EnvState) -> Any:
         def one(x: Any) -> Any:

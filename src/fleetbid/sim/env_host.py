@@ -23,8 +23,17 @@ import numpy as np
 from fleetbid.core.floor import Floor
 from fleetbid.core.types import AuctionView
 from fleetbid.sim.env_ops import I32, NODE_BITS, UNSET
-from fleetbid.sim.env_types import EnvParams, EnvShape, EnvState, FloorArrays, InstanceArrays, View
-from fleetbid.sim.generator import generate
+from fleetbid.sim.env_traffic import road_arrays, traffic_constants
+from fleetbid.sim.env_types import (
+    EnvParams,
+    EnvShape,
+    EnvState,
+    FloorArrays,
+    InstanceArrays,
+    RoadArrays,
+    View,
+)
+from fleetbid.sim.generator import generate, traffic_seed
 from fleetbid.sim.metrics import episode_metrics
 from fleetbid.sim.types import EnvConfig, Instance
 
@@ -141,11 +150,18 @@ def make_params(
     queue: int | Sequence[int],
     max_steps: int | Sequence[int],
     floor: Floor | None = None,
+    *,
+    traffic_seeds: int | Sequence[int] = 0,
+    num_agents: int | Sequence[int] | None = None,
+    staging: int | None = None,
 ) -> EnvParams:
     """Episode settings; give sequences (or scalars with a sequence elsewhere) for a batch.
 
     ``floor``: the layout of the episodes (shared by a batch), for a shape with ``num_nodes``;
-    None on the grid."""
+    None on the grid. With ``shape.traffic``: ``traffic_seeds`` (one per episode, as
+    :class:`~fleetbid.sim.reference.ReferenceSim`'s ``traffic_seed``), the episodes' real robot
+    counts ``num_agents`` (default: the shape's) and the ``staging`` spots (default: half the
+    robots, as the reference)."""
     k, n, h = (np.asarray(x, dtype=np.int64) for x in (lookahead, queue, max_steps))
     k, n, h = np.broadcast_arrays(k, n, h)
     if np.any(k < 1) or np.any(k > shape.lookahead):
@@ -156,12 +172,35 @@ def make_params(
         raise ValueError(f"max_steps: must be >= 1, got {h.tolist()}")
     if (floor is None) != (shape.num_nodes == 0):
         raise ValueError(f"floor: a shape with num_nodes > 0 needs its layout, got {shape}")
+    extra: dict[str, Any] = {}
+    if shape.traffic:
+        assert floor is not None
+        seeds, agents = np.broadcast_arrays(
+            np.asarray(traffic_seeds, dtype=np.int64),
+            np.asarray(shape.num_agents if num_agents is None else num_agents, dtype=np.int64),
+        )
+        seeds, agents = np.broadcast_arrays(seeds, agents, k)[:2]
+        spots = {int(a) // 2 if staging is None else staging for a in agents.reshape(-1)}
+        if len(spots) > 1:
+            raise ValueError("traffic: the episodes of one batch need one number of spots")
+        ties, salts = [], []
+        for seed, a in zip(seeds.reshape(-1), agents.reshape(-1), strict=True):
+            tie, salt = traffic_constants(int(a), shape.num_agents, int(seed))
+            ties.append(tie)
+            salts.append(salt)
+        tie_a = np.stack(ties, axis=-1).reshape(shape.num_agents, *k.shape)
+        extra = {
+            "roads": road_arrays(floor, shape.num_nodes, spots.pop()),
+            "traffic_tie": jnp.asarray(tie_a, dtype=I32),
+            "traffic_salt": jnp.asarray(np.asarray(salts, dtype=np.uint32).reshape(k.shape)),
+        }
     return EnvParams(
         lookahead=jnp.asarray(k, dtype=I32),
         queue=jnp.asarray(n, dtype=I32),
         max_steps=jnp.asarray(h, dtype=I32),
         shape=shape,
         floor=None if floor is None else floor_arrays(floor, shape.num_nodes),
+        **extra,
     )
 
 
@@ -177,24 +216,37 @@ def generate_batch(
     ``shape`` defaults to the config's own sizes (on a layout, its node count);
     ``task_episode`` fixes the task set as in :func:`fleetbid.sim.generator.generate`.
     """
-    ids = range(episodes) if isinstance(episodes, int) else episodes
+    ids = list(range(episodes) if isinstance(episodes, int) else episodes)
     instances = [generate(cfg, seed, e, task_episode=task_episode) for e in ids]
     floor = cfg.floor
     if shape is None:
         nodes = 0 if floor is None else floor.num_nodes
-        shape = EnvShape(cfg.num_agents, cfg.num_tasks, cfg.lookahead, cfg.queue, nodes)
+        shape = EnvShape(
+            cfg.num_agents, cfg.num_tasks, cfg.lookahead, cfg.queue, nodes, traffic=cfg.traffic
+        )
     b = len(instances)
-    params = make_params(shape, [cfg.lookahead] * b, [cfg.queue] * b, [cfg.horizon] * b, floor)
+    params = make_params(
+        shape,
+        [cfg.lookahead] * b,
+        [cfg.queue] * b,
+        [cfg.horizon] * b,
+        floor,
+        traffic_seeds=[traffic_seed(seed, e) for e in ids],
+        num_agents=cfg.num_agents,
+    )
     return stack_instances(instances, shape), params
 
 
 def _per_episode(fn: Any, tree: T) -> T:
     """``fn`` on every leaf of ``tree`` but the layout's tables (which have no batch axis)."""
 
-    def one(x: Any) -> Any:
-        return x if isinstance(x, FloorArrays) else fn(x)
+    def shared(x: Any) -> bool:
+        return isinstance(x, FloorArrays | RoadArrays)
 
-    return jax.tree_util.tree_map(one, tree, is_leaf=lambda x: isinstance(x, FloorArrays))
+    def one(x: Any) -> Any:
+        return x if shared(x) else fn(x)
+
+    return jax.tree_util.tree_map(one, tree, is_leaf=shared)
 
 
 def unstack(tree: T, index: int) -> T:
@@ -250,7 +302,7 @@ def metrics(state: EnvState) -> dict[str, float]:
     start, end = np.asarray(s.inst.task_start)[tasks], np.asarray(s.inst.task_end)[tasks]
     floor = s.params.floor
     loaded = None if floor is None else np.asarray(floor.travel)[start[:, 0], end[:, 0]]
-    return episode_metrics(
+    out = episode_metrics(
         reward=float(np.asarray(s.reward)[agents].sum()),
         distance=float(np.asarray(s.distance)[agents].sum()),
         start=start,
@@ -263,6 +315,12 @@ def metrics(state: EnvState) -> dict[str, float]:
         truncated=bool(s.truncated),
         loaded=loaded,
     )
+    if s.traffic is not None:
+        done = float(out["completed"])
+        waits = float(np.asarray(s.traffic.wait)[agents].sum())
+        out["wait_steps_mean"] = waits / done if done else float("nan")
+        out["conflicts"] = float(s.traffic.conflicts)
+    return out
 
 
 def batch_metrics(state: EnvState) -> list[dict[str, float]]:

@@ -33,12 +33,15 @@ class EnvShape:
     lookahead: int  # K_max
     queue: int  # N_max
     num_nodes: int = 0  # N_nodes: a layout's node count padded; 0: the report's grid
+    traffic: bool = False  # SPEC §10 traffic on (a layout only): the PIBT planner moves robots
 
     def __post_init__(self) -> None:
         if self.num_agents < 1 or self.num_tasks < 1 or self.lookahead < 1 or self.queue < 0:
             raise ValueError(f"EnvShape needs A, M, K >= 1 and N >= 0, got {self}")
         if not 0 <= self.num_nodes < 2**15:
             raise ValueError(f"EnvShape needs 0 <= num_nodes < 32768, got {self.num_nodes}")
+        if self.traffic and not self.num_nodes:
+            raise ValueError("EnvShape: traffic needs a layout (num_nodes > 0)")
 
     @property
     def coords(self) -> int:
@@ -77,6 +80,36 @@ class FloorArrays:
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
+class RoadArrays:
+    """A floor's road graph (:class:`fleetbid.core.traffic.Roads`) and staging spots, padded to
+    ``N`` nodes, ``D`` out-neighbours, ``S`` spurs and ``P`` spots (no batch axis)."""
+
+    nbr: Array  # (N, D) int32 out-neighbours in the reference's order, -1 padded
+    steps: Array  # (N, D) int32 their steps
+    spur: Array  # (N,) int32 spur of each node, -1 on the core
+    spur_exit: Array  # (S,) int32 the core node each spur hangs off
+    park: Array  # (N,) bool park stations
+    spots: Array  # (P,) int32 staging spots, -1 padded
+    num_spots: Array  # () int32
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class TrafficState:
+    """Each episode's planner state (:class:`~fleetbid.core.traffic.Traffic`'s fields)."""
+
+    tie: Array  # (A,) int32 tie-breakers of the priority order (padded agents: largest)
+    salt: Array  # () uint32 the seed's part of the candidates' hash
+    elapsed: Array  # (A,) int32 steps since the robot last reached its goal
+    stopped: Array  # (A,) bool stopped by an unreachable goal
+    spot: Array  # (A,) int32 staging spot index or -1
+    spot_owner: Array  # (P,) int32 robot holding each spot, -1 free, A for padding
+    wait: Array  # (A,) int32 steps stood still with a target (SPEC §10 wait steps)
+    conflicts: Array  # () int32 vertex and edge conflicts counted after each step (always 0)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
 class InstanceArrays:
     """One episode's instance (:class:`Instance`), padded to an :class:`EnvShape`."""
 
@@ -105,6 +138,9 @@ class EnvParams:
     max_steps: Array  # () int32, truncation step
     shape: EnvShape = dataclasses.field(metadata={"static": True})  # in the treedef, not a leaf
     floor: FloorArrays | None = None  # the layout's tables (no batch axis); None on the grid
+    roads: RoadArrays | None = None  # traffic on: the road graph and spots (no batch axis)
+    traffic_tie: Array | None = None  # traffic on: (A,) int32 priority tie-breakers
+    traffic_salt: Array | None = None  # traffic on: () uint32 the seed's part of the hash
 
 
 @jax.tree_util.register_dataclass
@@ -134,6 +170,7 @@ class EnvState:
     truncated: Array  # () bool, t reached max_steps first
     edge_next: Array | None = None  # (A,) int32 on a layout: node at the end of its edge or -1
     edge_left: Array | None = None  # (A,) int32 on a layout: steps left to reach edge_next
+    traffic: TrafficState | None = None  # traffic on: the planner's state
 
     @property
     def done(self) -> Array:

@@ -97,7 +97,10 @@ def _generate_on_floor(
     pos_rng = np.random.default_rng([seed, episode, POSITION_STREAM])
     homes = floor.homes
     spread = homes.size >= cfg.num_agents
-    agent_pos = pos_rng.choice(homes, size=cfg.num_agents, replace=not spread)
+    if cfg.traffic and not spread:
+        agent_pos = distinct_homes(floor, cfg.num_agents, pos_rng)
+    else:
+        agent_pos = pos_rng.choice(homes, size=cfg.num_agents, replace=not spread)
 
     rng = np.random.default_rng([seed, te, TASK_STREAM])
     m = cfg.num_tasks
@@ -127,6 +130,35 @@ def _generate_on_floor(
         name=cfg.run_name,
         floor=floor,
     )
+
+
+def traffic_seed(seed: int, episode: int) -> int:
+    """The traffic planner's seed of episode ``episode`` of ``seed`` (its tie-breakers)."""
+    return int(seed) * 1_000_003 + int(episode)
+
+
+def distinct_homes(floor: Floor, num_agents: int, rng: np.random.Generator) -> np.ndarray:
+    """``num_agents`` distinct start nodes for traffic on: the homes (park stations) drawn
+    without replacement, and when there are too few, every home and then nodes drawn from
+    those that are no task station, then from the task stations (always in the part of the
+    floor that reaches every pickup)."""
+    if floor.homes.size >= num_agents:
+        return rng.choice(floor.homes, size=num_agents, replace=False)
+    reach = np.flatnonzero((floor.travel[:, floor.starts] < UNREACHABLE).all(axis=1))
+    others = np.setdiff1d(reach, floor.homes)
+    tasks = np.union1d(floor.starts, floor.ends)
+    plain, marked = np.setdiff1d(others, tasks), np.intersect1d(others, tasks)
+    need = num_agents - floor.homes.size
+    if need > plain.size + marked.size:
+        raise ConfigError(
+            "agents",
+            f"{num_agents} robots do not fit on the {reach.size} nodes of layout "
+            f"{floor.map_id!r} (with traffic on each node holds one robot)",
+        )
+    extra = rng.permutation(plain)[:need]
+    if extra.size < need:
+        extra = np.concatenate([extra, rng.permutation(marked)[: need - extra.size]])
+    return rng.permutation(np.concatenate([floor.homes, extra]))
 
 
 # --------------------------------------------------------------------------- scenario files

@@ -9,7 +9,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
-from fleetbid.contracts.runs import EPISODE_METRICS
+from fleetbid.contracts.runs import EPISODE_METRICS, TRAFFIC_METRICS
+from fleetbid.core.traffic import count_conflicts
 from fleetbid.sim.reference import ReferenceSim
 
 METRICS: tuple[str, ...] = EPISODE_METRICS  # the §4 names, as the run files store them
@@ -74,9 +75,10 @@ def episode_metrics(
 
 
 def reference_metrics(sim: ReferenceSim) -> dict[str, float]:
-    """§4 metrics of a finished (or truncated) reference episode."""
+    """§4 metrics of a finished (or truncated) reference episode; with traffic on also §10's
+    ``wait_steps_mean`` and ``conflicts`` (the replay checker run over the episode's moves)."""
     tasks = sim.tasks
-    return episode_metrics(
+    out = episode_metrics(
         reward=float(sim.reward.sum()),
         distance=float(sim.distance),
         start=[t.start for t in tasks],
@@ -89,12 +91,17 @@ def reference_metrics(sim: ReferenceSim) -> dict[str, float]:
         truncated=sim.truncated,
         loaded=sim.loaded_lengths(),
     )
+    if sim.traffic is not None and sim.floor is not None:
+        out["wait_steps_mean"] = sim.wait_steps / sim.completed if sim.completed else math.nan
+        out["conflicts"] = float(count_conflicts(sim.floor, np.asarray(sim.positions)).total)
+    return out
 
 
 def summarize(per_episode: Sequence[dict[str, float]]) -> dict[str, dict[str, float]]:
     """Per metric: mean, and the 95% confidence interval of the mean over episodes (Student t)."""
     out: dict[str, dict[str, float]] = {}
-    for name in METRICS:
+    extra = [m for m in TRAFFIC_METRICS if per_episode and m in per_episode[0]]
+    for name in (*METRICS, *extra):
         values = np.asarray([ep[name] for ep in per_episode], dtype=np.float64)
         values = values[~np.isnan(values)]
         n = values.size

@@ -14,10 +14,18 @@ and a move is one step along the route: a robot on a node takes the route's next
 (:attr:`Floor.next_hop`) and stays on it for its :attr:`Floor.hop_steps` steps, reaching the
 next node at the last of them; pickup and completion happen on reaching the target node. On
 ``grid:*`` every edge takes one step and the route is §3's x-then-y path, so both worlds agree.
+
+With ``traffic = on`` (SPEC §10) the move of §3.4 is the traffic planner's
+(:class:`fleetbid.core.traffic.Traffic`, PIBT): every robot with a task asks for its target,
+idle robots for nothing, and the planner moves them all at once with no two robots on one node
+or edge. A robot that stands still because of traffic neither moves nor pays the move cost;
+it counts a wait step. An idle robot pushed aside moves (and pays) like any other. Pickup and
+completion happen on reaching the target node, as without traffic.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -25,6 +33,7 @@ import numpy as np
 
 from fleetbid.core.auction import lookahead_auction
 from fleetbid.core.dispatchers import mask_bids
+from fleetbid.core.traffic import Traffic, TrafficEvent
 from fleetbid.core.types import AuctionView, IntArray
 from fleetbid.sim.types import Instance
 
@@ -83,7 +92,17 @@ def step_toward(pos: tuple[int, int], target: tuple[int, int]) -> tuple[int, int
 class ReferenceSim:
     """One episode on an :class:`Instance` with look-ahead ``K`` and individual queue ``N``."""
 
-    def __init__(self, inst: Instance, lookahead: int, queue: int, max_steps: int) -> None:
+    def __init__(
+        self,
+        inst: Instance,
+        lookahead: int,
+        queue: int,
+        max_steps: int,
+        *,
+        traffic: bool = False,
+        traffic_seed: int = 0,
+        staging: int | None = None,
+    ) -> None:
         if lookahead < 1:
             raise ValueError(f"lookahead: K must be >= 1, got {lookahead}")
         if queue < 0:
@@ -116,6 +135,19 @@ class ReferenceSim:
         self.completed = 0
         self.last_winners: IntArray = np.full(lookahead, -1, dtype=np.int64)
         self.last_slots: list[int] = []
+        self.traffic: Traffic | None = None
+        self.wait_steps = 0  # steps robots with a target stood still because of traffic
+        self.events: list[TrafficEvent] = []
+        self.positions: list[np.ndarray] = []  # with traffic: each step's (A, 3) positions
+        self.plan_seconds: list[float] = []  # with traffic: the planner's time of each step
+        if traffic:
+            if self.floor is None:
+                raise ValueError("traffic: needs a layout (use layout grid:WxH for the grid)")
+            spots = len(self.agents) // 2 if staging is None else staging
+            self.traffic = Traffic(
+                self.floor, inst.agent_pos[:, 0], seed=traffic_seed, staging=spots
+            )
+            self.positions.append(self.traffic.position())
         self._arrive()
 
     # ------------------------------------------------------------------ state queries
@@ -139,6 +171,8 @@ class ReferenceSim:
             return self.tasks[agent.queue[-1]].end
         if agent.current is not None:
             return self.tasks[agent.current].end
+        if agent.next >= 0:  # an idle robot pushed onto an edge (traffic on): where it arrives
+            return (agent.next,)
         return agent.pos
 
     def eligible(self, j: int) -> bool:
@@ -221,34 +255,70 @@ class ReferenceSim:
                 agent.current = agent.queue.pop(0)
                 agent.loaded = False
                 task = self.tasks[agent.current]
-                if agent.pos == task.start:
+                if agent.pos == task.start and agent.next < 0:
                     task.pickup = self.t
                     agent.loaded = True
 
+    def _target(self, agent: AgentRecord) -> tuple[int, ...] | None:
+        if agent.current is None:
+            return None
+        task = self.tasks[agent.current]
+        return task.end if agent.loaded else task.start
+
     def _move(self, reward: np.ndarray) -> None:
         """§3.4: one cell toward the target; pickup and completion on arrival."""
+        if self.traffic is not None:
+            self._move_in_traffic(reward)
+            return
         for j, agent in enumerate(self.agents):
-            if agent.current is None:
+            target = self._target(agent)
+            if target is None:
                 continue
-            task = self.tasks[agent.current]
-            target = task.end if agent.loaded else task.start
             agent.pos = self._advance(agent, target)
             agent.distance += 1
             reward[j] += MOVE_COST
-            if agent.pos != target:
-                continue
-            if not agent.loaded:
-                task.pickup = self.t + 1
-                agent.loaded = True
-            else:
-                task.complete = self.t + 1
-                reward[j] += COMPLETE_REWARD
-                if task.complete > task.deadline:
-                    reward[j] += LATE_PENALTY
-                reward += TEAM_REWARD
-                agent.current = None
-                agent.loaded = False
-                self.completed += 1
+            if agent.pos == target:
+                self._reach(j, reward)
+
+    def _move_in_traffic(self, reward: np.ndarray) -> None:
+        """§3.4 with traffic on: the planner moves every robot; pickup and completion when a
+        robot reaches its target node."""
+        traffic = self.traffic
+        assert traffic is not None
+        targets = [self._target(a) for a in self.agents]
+        goal = np.asarray([-1 if q is None else q[0] for q in targets], dtype=np.int64)
+        began = time.perf_counter()
+        moves = traffic.step(goal, [a.loaded and a.current is not None for a in self.agents])
+        self.plan_seconds.append(time.perf_counter() - began)
+        self.events.extend(moves.events)
+        self.wait_steps += int(moves.waited.sum())
+        self.positions.append(traffic.position())
+        for j, agent in enumerate(self.agents):
+            agent.pos = (int(traffic.node[j]),)
+            agent.next, agent.left = int(traffic.next[j]), int(traffic.left[j])
+            if moves.moved[j]:
+                agent.distance += 1
+                reward[j] += MOVE_COST
+            if moves.arrived[j] and targets[j] is not None and agent.pos == targets[j]:
+                self._reach(j, reward)
+
+    def _reach(self, j: int, reward: np.ndarray) -> None:
+        """Agent ``j`` has reached its target: pickup, or completion and its rewards."""
+        agent = self.agents[j]
+        assert agent.current is not None
+        task = self.tasks[agent.current]
+        if not agent.loaded:
+            task.pickup = self.t + 1
+            agent.loaded = True
+            return
+        task.complete = self.t + 1
+        reward[j] += COMPLETE_REWARD
+        if task.complete > task.deadline:
+            reward[j] += LATE_PENALTY
+        reward += TEAM_REWARD
+        agent.current = None
+        agent.loaded = False
+        self.completed += 1
 
     def _advance(self, agent: AgentRecord, target: tuple[int, ...]) -> tuple[int, ...]:
         """Where one move takes ``agent`` toward ``target``: the next cell (x, then y) on the

@@ -68,8 +68,13 @@ class EnvConfig:
     name: str | None = field(default=None, compare=False)
     layout: str | None = None  # a layout name or file (SPEC §10); None: the W x H grid
     speed: float = 1.0  # robot speed [m/s] on a layout (edges' max_speed may slow it)
+    traffic: bool = False  # SPEC §10 traffic on: one robot per node and edge, PIBT moves
 
     def __post_init__(self) -> None:
+        if not isinstance(self.traffic, bool):
+            raise ConfigError("traffic", f"expected true or false, got {self.traffic!r}")
+        if self.traffic and self.layout is None:  # the grid as a layout: traffic needs its graph
+            object.__setattr__(self, "layout", f"grid:{self.width}x{self.height}")
         if self.layout is not None:
             if not isinstance(self.layout, str) or not self.layout:
                 raise ConfigError("layout", f"expected a layout name or file, got {self.layout!r}")
@@ -77,7 +82,8 @@ class EnvConfig:
             if m is not None:  # grid:WxH is the report's world itself, bit for bit
                 object.__setattr__(self, "width", int(m.group(1)))
                 object.__setattr__(self, "height", int(m.group(2)))
-                object.__setattr__(self, "layout", None)
+                if not self.traffic:
+                    object.__setattr__(self, "layout", None)
         if isinstance(self.speed, bool) or not isinstance(self.speed, (int, float)):
             raise ConfigError("speed", f"must be a number of m/s, got {self.speed!r}")
         if not (math.isfinite(self.speed) and self.speed > 0):
@@ -173,6 +179,8 @@ class EnvConfig:
         if self.name:
             return self.name
         name = f"{self.num_agents}A{self.num_tasks}T_K{self.lookahead}_N{self.queue}"
+        if self.traffic:
+            name += "_traffic"
         floor = self.floor
         return name if floor is None else f"{floor.map_id}_{name}"
 
