@@ -37,8 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_result
 from fleetbid.core.dispatchers import auction_bids, random_bids
 from fleetbid.sim import env
-from fleetbid.sim.env_types import FloorArrays
-from fleetbid.sim.generator import generate
+from fleetbid.sim.env_types import FloorArrays, RoadArrays
+from fleetbid.sim.generator import generate, traffic_seed
 from fleetbid.sim.reference import ReferenceSim
 from fleetbid.sim.types import EnvConfig
 
@@ -66,12 +66,12 @@ def batch_arrays(cfg: EnvConfig, batch: int, seed: int) -> tuple[Any, Any]:
         reps = -(-batch // distinct)
 
         def tile(x: Any) -> Any:  # a layout's tables (no batch axis) stay as they are
-            if isinstance(x, FloorArrays):
+            if isinstance(x, FloorArrays | RoadArrays):
                 return x
             return jnp.tile(x, (1,) * (x.ndim - 1) + (reps,))[..., :batch]
 
         inst, params = jax.tree_util.tree_map(
-            tile, (inst, params), is_leaf=lambda x: isinstance(x, FloorArrays)
+            tile, (inst, params), is_leaf=lambda x: isinstance(x, FloorArrays | RoadArrays)
         )
     return inst, params
 
@@ -131,7 +131,14 @@ def bench_reference(
         steps = 0
         t0 = time.perf_counter()
         for e in range(episodes):
-            sim = ReferenceSim(generate(cfg, seed, e), cfg.lookahead, cfg.queue, cfg.horizon)
+            sim = ReferenceSim(
+                generate(cfg, seed, e),
+                cfg.lookahead,
+                cfg.queue,
+                cfg.horizon,
+                traffic=cfg.traffic,
+                traffic_seed=traffic_seed(seed, e),
+            )
             sim.run(lambda view, rng=rng: bidder(view, rng))
             steps += sim.t
         rates.append(cfg.num_agents * steps / (time.perf_counter() - t0))

@@ -15,7 +15,9 @@ process on one core, as a user runs it.
 
 Medians over ``--repeats`` timings go to ``bench/results/sim_layout.json``. Targets on the
 2-core development machine: at least 2 million agent-steps/s at the best batch size and at
-least 100x the reference, for each bid policy.
+least 100x the reference, for each bid policy. With ``--traffic`` (SPEC §10 traffic on: the
+PIBT planner of :mod:`fleetbid.sim.env_traffic` moves the robots; results in
+``sim_layout_traffic.json``) the targets are 500 k agent-steps/s and 20x the reference.
 
 Run: ``.venv/bin/python bench/bench_sim_layout.py [--quick]``
 """
@@ -62,6 +64,9 @@ def main() -> None:
     parser.add_argument("--agents", type=int, default=50)
     parser.add_argument("--tasks", type=int, default=500)
     parser.add_argument("--reference-episodes", type=int, default=3)
+    parser.add_argument(
+        "--traffic", action="store_true", help="traffic on (SPEC §10: the PIBT planner moves)"
+    )
     parser.add_argument("--batches", type=int, nargs="*", help="batch sizes (default: a range)")
     parser.add_argument(
         "--devices",
@@ -73,12 +78,20 @@ def main() -> None:
     repeats = 1 if args.quick else args.repeats
     batches = args.batches or (QUICK_BATCHES if args.quick else BATCHES)
     cfg = EnvConfig(
-        layout=args.layout, num_agents=args.agents, num_tasks=args.tasks, lookahead=5, queue=0
+        layout=args.layout,
+        num_agents=args.agents,
+        num_tasks=args.tasks,
+        lookahead=5,
+        queue=0,
+        traffic=args.traffic,
     )
+    traffic = "on" if args.traffic else "off"
     floor = cfg.floor
     assert floor is not None
     load_before = os.getloadavg()
-    print(f"layout simulator throughput: {cfg.run_name} ({floor.num_nodes} nodes), traffic off")
+    print(
+        f"layout simulator throughput: {cfg.run_name} ({floor.num_nodes} nodes), traffic {traffic}"
+    )
     print(f"seed {args.seed}, {repeats} repeat(s), jax {jax.__version__}, load {load_before}")
 
     reference_rows = [
@@ -120,14 +133,14 @@ def main() -> None:
 
     summary = {
         "best_agent_steps_per_s": max(r["agent_steps_per_s"] for r in rows),
-        "target_agent_steps_per_s": 2e6,
+        "target_agent_steps_per_s": 5e5 if args.traffic else 2e6,
         "min_reference_speedup": min(r["best_jax_speedup"] for r in reference_rows),
         "min_one_device_speedup": min(r["one_device_speedup"] for r in reference_rows),
         "devices": args.devices,
-        "target_reference_speedup": 100,
+        "target_reference_speedup": 20 if args.traffic else 100,
     }
     path = write_result(
-        "sim_layout",
+        "sim_layout_traffic" if args.traffic else "sim_layout",
         {
             "definition": (
                 "agent_steps = sum over episodes of real agents x steps simulated before the "
@@ -135,7 +148,7 @@ def main() -> None:
             ),
             "scenario": cfg.run_name,
             "layout": {"name": args.layout, "nodes": floor.num_nodes, "span": floor.span},
-            "traffic": "off",
+            "traffic": traffic,
             "repeats": repeats,
             "seed": args.seed,
             "jax": {
@@ -150,8 +163,9 @@ def main() -> None:
         },
     )
     print(
-        f"\nbest {summary['best_agent_steps_per_s'] / 1e6:.2f}M agent-steps/s (target 2M); "
-        f"min speed-up over reference {summary['min_reference_speedup']:.0f}x (target 100x)"
+        f"\nbest {summary['best_agent_steps_per_s'] / 1e6:.2f}M agent-steps/s (target "
+        f"{summary['target_agent_steps_per_s'] / 1e6:g}M); min speed-up over reference "
+        f"{summary['min_reference_speedup']:.0f}x (target {summary['target_reference_speedup']}x)"
     )
     print(f"wrote {path}")
 

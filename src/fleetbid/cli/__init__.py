@@ -40,6 +40,7 @@ app = typer.Typer(
 app.command()(research.evaluate)
 command(app, training.TRAIN_OPTIONS)(training.train)
 app.command()(research.bound)
+app.command()(research.mapd)
 app.command()(training.sweep)
 app.command()(research.report)
 app.command()(research.render)

@@ -163,6 +163,16 @@ LayoutOpt = Annotated[
         ),
     ),
 ]
+TrafficOpt = Annotated[
+    bool,
+    typer.Option(
+        "--traffic",
+        help=(
+            "Traffic on (SPEC §10): one robot per node and edge, moved by the PIBT planner "
+            "(on the grid too, as the layout grid:WxH)."
+        ),
+    ),
+]
 Seed = Annotated[
     int, typer.Option("--seed", min=0, help="Seed; episode e of seed s is fixed by (s, e).")
 ]
@@ -182,6 +192,7 @@ ENV_FLAGS = {
     "max_steps": "--max-steps",
     "layout": "--layout",
     "speed": "--speed",
+    "traffic": "--traffic",
 }
 
 
@@ -195,6 +206,7 @@ def env_config(
     load: float,
     max_steps: int | None,
     layout: str | None = None,
+    traffic: bool = False,
 ) -> EnvConfig:
     """The environment of the research commands; a bad value names its ``--flag`` (a bad
     layout: ``--layout`` and the element, e.g. ``--layout: edge 'a'→'b': …``)."""
@@ -211,13 +223,20 @@ def env_config(
             load=load,
             max_steps=max_steps,
             layout=layout,
+            traffic=traffic,
         )
     except ConfigError as exc:
         raise ConfigError(ENV_FLAGS.get(exc.field, exc.field), exc.reason) from None
     try:
-        cfg.floor  # noqa: B018 - loads and checks the layout now, not mid-run
+        floor = cfg.floor  # loads and checks the layout now, not mid-run
     except LayoutError as exc:
         raise ConfigError(f"--layout: {exc.field}", exc.reason) from None
+    if cfg.traffic and floor is not None and cfg.num_agents > floor.num_nodes:
+        raise ConfigError(
+            "--agents",
+            f"{cfg.num_agents} robots do not fit on the {floor.num_nodes} nodes of "
+            f"{floor.source!r} (with traffic on each node holds one robot)",
+        )
     return cfg
 
 

@@ -23,6 +23,7 @@ from fleetbid.cli.common import (
     Scenario,
     Seed,
     Tasks,
+    TrafficOpt,
     Width,
     env_config,
     err,
@@ -59,6 +60,7 @@ def evaluate(
     width: Width = ENV.width,
     height: Height = ENV.height,
     layout: LayoutOpt = None,
+    traffic: TrafficOpt = False,
     load: Load = ENV.load,
     max_steps: MaxSteps = None,
     scenario: Scenario = None,
@@ -98,7 +100,9 @@ def evaluate(
     )
 
     names = parse_dispatchers(dispatcher, policy)
-    cfg = env_config(agents, tasks, lookahead, queue, width, height, load, max_steps, layout)
+    cfg = env_config(
+        agents, tasks, lookahead, queue, width, height, load, max_steps, layout, traffic
+    )
     if bound_episodes < 0:
         raise ConfigError("--bound-episodes", f"must be >= 0, got {bound_episodes}")
     if bound_time_limit <= 0:
@@ -106,9 +110,8 @@ def evaluate(
     try:
         setup = make_setup(cfg, episodes, seed, load_scenario(scenario))
     except ConfigError as exc:
-        raise ConfigError(
-            "--episodes" if exc.field == "episodes" else exc.field, exc.reason
-        ) from None
+        flag = {"episodes": "--episodes", "traffic": "--traffic"}.get(exc.field, exc.field)
+        raise ConfigError(flag, exc.reason) from None
     if scenario is not None:
         warn_scenario_overrides(ctx)
         fixed = [n for n in names if n not in STOCHASTIC]
@@ -169,13 +172,16 @@ def evaluate(
 
     table = Table(title=f"{setup.name} — {episodes} episodes, seed {seed}, mean ± 95% CI")
     table.add_column("dispatcher", style="bold")
-    for _key, label in TABLE_METRICS:
+    shown = list(TABLE_METRICS)
+    if per and "conflicts" in per[0]["metrics"]:  # traffic on: SPEC §10's two metrics
+        shown += [("wait_steps_mean", "traffic waits"), ("conflicts", "conflicts")]
+    for _key, label in shown:
         table.add_column(label, justify="right")
     table.add_column("truncated", justify="right")
     for r in per:
         table.add_row(
             r["dispatcher"],
-            *[fmt(r["metrics"][k], r["ci95"][k]) for k, _ in TABLE_METRICS],
+            *[fmt(r["metrics"][k], r["ci95"][k]) for k, _ in shown],
             fmt(r["metrics"]["truncated"]),
         )
     out.print(table)
@@ -271,6 +277,112 @@ def bound(
         if key in summary and isinstance(summary[key], int | float):
             table.add_row(key, fmt(float(summary[key]), digits=3))
     out.print(table)
+
+
+# ----------------------------------------------------------------------------- mapd
+
+
+def mapd(
+    agents: Annotated[int, typer.Option("--agents", "-A", help="Robots.")] = 50,
+    tasks: Annotated[int, typer.Option("--tasks", "-M", help="Tasks of the stream.")] = 500,
+    task_frequency: Annotated[
+        float,
+        typer.Option(
+            "--task-frequency", help="Tasks appearing per step (below 1: one with that chance)."
+        ),
+    ] = 1.0,
+    dispatcher: Annotated[
+        str, typer.Option("--dispatcher", "-d", help="random, fifo, greedy, hungarian, auction.")
+    ] = "hungarian",
+    lookahead: Annotated[int, typer.Option("--lookahead", "-K", help="Look-ahead K.")] = 50,
+    queue: Queue = 0,
+    layout: Annotated[
+        str, typer.Option("--layout", help="The floor (default the MAPD warehouse).")
+    ] = "mapd-warehouse",
+    seeds: Annotated[int, typer.Option("--seeds", help="Seeds 0 … S-1, one episode each.")] = 10,
+    max_steps: Annotated[int, typer.Option("--max-steps", help="Truncation step.")] = 3000,
+    as_json: JsonFlag = False,
+) -> None:
+    """The MAPD benchmark of the PIBT paper with traffic on: service time, throughput,
+    makespan and planning time per step (docs/traffic.md)."""
+    from fleetbid.core.floor import floor_of
+    from fleetbid.core.layout import LayoutError
+    from fleetbid.experiments.evaluate import parse_dispatchers
+    from fleetbid.experiments.mapd import MapdSetup, run_mapd
+
+    (name,) = parse_dispatchers(dispatcher) if "," not in dispatcher else (None,)
+    if name is None or name == "dqn":
+        raise ConfigError("--dispatcher", "mapd takes one classical dispatcher")
+    checks = [
+        ("--agents", agents >= 1, f"must be >= 1, got {agents}"),
+        ("--tasks", tasks >= 1, f"must be >= 1, got {tasks}"),
+        ("--task-frequency", task_frequency > 0, f"must be > 0, got {task_frequency}"),
+        ("--lookahead", lookahead >= 1, f"K must be >= 1, got {lookahead}"),
+        ("--queue", queue >= 0, f"N must be >= 0, got {queue}"),
+        ("--seeds", seeds >= 1, f"must be >= 1, got {seeds}"),
+        ("--max-steps", max_steps >= 1, f"must be >= 1, got {max_steps}"),
+    ]
+    for flag, ok, reason in checks:
+        if not ok:
+            raise ConfigError(flag, reason)
+    try:
+        floor = floor_of(layout)
+    except LayoutError as exc:
+        raise ConfigError(f"--layout: {exc.field}", exc.reason) from None
+    if agents > floor.num_nodes:
+        raise ConfigError(
+            "--agents",
+            f"{agents} robots do not fit on the {floor.num_nodes} nodes of {layout!r} "
+            "(with traffic on each node holds one robot)",
+        )
+    err.print(
+        f"fleetbid mapd: layout={layout} agents={agents} tasks={tasks} "
+        f"task_frequency={task_frequency} dispatcher={name} K={lookahead} N={queue} "
+        f"seeds=0..{seeds - 1} max_steps={max_steps}",
+        highlight=False,
+    )
+    runs = []
+    for seed in range(seeds):
+        setup = MapdSetup(
+            floor,
+            agents=agents,
+            tasks=tasks,
+            task_frequency=task_frequency,
+            dispatcher=name,
+            lookahead=lookahead,
+            queue=queue,
+            max_steps=max_steps,
+            seed=seed,
+        )
+        try:
+            runs.append(run_mapd(setup))
+        except ConfigError as exc:
+            raise ConfigError(f"--{exc.field.replace('_', '-')}", exc.reason) from None
+    service = [r["service_time"] for r in runs]
+    obj = {
+        "runs": runs,
+        "service_time_mean": float(sum(service) / len(service)),
+        "completed_all": all(r["completed"] == tasks for r in runs),
+        "conflicts": sum(r["conflicts"] for r in runs),
+    }
+    if as_json:
+        print_json(json.loads(json.dumps(obj, default=float)))
+        return
+    table = Table(title=f"MAPD on {layout}: {agents} robots, {tasks} tasks, {name}")
+    for col in ("seed", "service", "throughput/1k", "makespan", "done", "conflicts", "plan p99 ms"):
+        table.add_column(col, justify="right")
+    for r in runs:
+        table.add_row(
+            str(r["config"]["seed"]),
+            fmt(r["service_time"]),
+            fmt(r["throughput"]),
+            fmt(float(r["makespan"]), digits=0),
+            str(r["completed"]),
+            str(r["conflicts"]),
+            fmt(r["plan_ms"]["p99"]),
+        )
+    out.print(table)
+    out.print(f"mean service time {obj['service_time_mean']:.2f} steps over {seeds} seeds")
 
 
 # ----------------------------------------------------------------------------- report

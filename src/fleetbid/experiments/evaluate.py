@@ -15,7 +15,7 @@ import numpy as np
 
 from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.dispatchers import DISPATCHERS, get_dispatcher
-from fleetbid.sim.generator import generate, scenario_config
+from fleetbid.sim.generator import generate, scenario_config, traffic_seed
 from fleetbid.sim.metrics import METRICS, reference_metrics, summarize
 from fleetbid.sim.reference import ReferenceSim
 from fleetbid.sim.types import EnvConfig, Instance
@@ -52,7 +52,14 @@ def make_setup(
     if episodes < 1:
         raise ConfigError("episodes", f"must be >= 1, got {episodes}")
     if scenario is not None:
+        traffic = config.traffic
         config = scenario_config(scenario, config.lookahead, config.queue, config.max_steps)
+        if traffic:
+            if scenario.floor is None:
+                raise ConfigError(
+                    "traffic", "needs a layout scenario (a grid scenario places robots on cells)"
+                )
+            config = config.with_(traffic=True)
     return EvalSetup(config=config, episodes=episodes, seed=seed, scenario=scenario)
 
 
@@ -94,7 +101,14 @@ def run_episode(
     """One episode of ``dispatcher`` on ``inst`` (``dqn``: the loaded ``policy``, ε = 0)."""
     bidder = policy if dispatcher in LEARNED_DISPATCHERS else get_dispatcher(dispatcher)
     rng = np.random.default_rng([seed, episode, DISPATCH_STREAM])
-    sim = ReferenceSim(inst, config.lookahead, config.queue, config.horizon)
+    sim = ReferenceSim(
+        inst,
+        config.lookahead,
+        config.queue,
+        config.horizon,
+        traffic=config.traffic,
+        traffic_seed=traffic_seed(seed, episode),
+    )
     sim.run(lambda view: bidder(view, rng))
     return sim
 
@@ -143,6 +157,8 @@ def _clean(x: Any) -> Any:
 
 def config_dict(setup: EvalSetup) -> dict[str, Any]:
     cfg = asdict(setup.config)
+    if not cfg["traffic"]:  # runs without traffic store the configuration they always stored
+        del cfg["traffic"]
     cfg["max_steps"] = setup.config.horizon
     cfg["initial_tasks"] = setup.config.n_initial
     cfg["arrival_rate"] = setup.config.rate
@@ -160,8 +176,8 @@ def result_json(setup: EvalSetup, res: DispatcherResult) -> dict[str, Any]:
             "dispatcher": res.dispatcher,
             "episodes": setup.episodes,
             "seed": setup.seed,
-            "metrics": {k: summary[k]["mean"] for k in METRICS},
-            "ci95": {k: summary[k]["ci95"] for k in METRICS},
+            "metrics": {k: v["mean"] for k, v in summary.items()},  # §4, and §10's with traffic
+            "ci95": {k: v["ci95"] for k, v in summary.items()},
             "per_episode": res.per_episode,
             "config": config_dict(setup),
         }
