@@ -64,6 +64,29 @@ def test_layout_backend__drives_the_route_in_the_floors_edge_steps() -> None:
     assert sim.at("c")
 
 
+def test_layout_backend__on_the_fleets_clock_a_robot_drives_at_its_own_speed() -> None:
+    """A robot of 2 m/s in a fleet whose clock is 1 m a step at 0.5 m/s (the ``registered``
+    reply's ``step_speed``), one step 2 s: a → b, 4 m, is 1 step (2 s of driving at 2 m/s);
+    b → c at the lane's 0.5 m/s, 3 m, is 3 steps (6 s). At the fleet's speed: 4 + 3 steps."""
+    clock = Clock()
+    fleet = Floor.from_layout(floor().layout, speed=0.5)
+    f = fleet.with_speed(2.0)
+    a, b, c = (f.node(n) for n in "abc")
+    assert (int(f.hop_steps[a, c]), int(f.hop_steps[b, c]), int(f.travel[a, c])) == (1, 3, 4)
+    assert int(fleet.travel[a, c]) == 7 and f.clock_speed == 0.5
+    sim = LayoutSimBackend(f, "a", speed=2.0, clock=clock)
+    assert sim.step_s == 2.0
+    sim.navigate("c")
+    clock.t = 1.0
+    assert sim.place() == ("a", "b", pytest.approx(0.5))
+    clock.t = 2.0
+    assert sim.place() == ("b", "c", 0.0)
+    clock.t = 5.0
+    assert sim.place() == ("b", "c", pytest.approx(0.5))
+    clock.t = 8.0
+    assert sim.at("c") and sim.metres == pytest.approx(7.0)
+
+
 def test_layout_backend__a_new_goal_takes_effect_at_the_end_of_the_edge() -> None:
     clock = Clock()
     sim = LayoutSimBackend(floor(), "a", speed=1.0, clock=clock)

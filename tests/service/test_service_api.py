@@ -202,7 +202,7 @@ def test_api__index_answers_with_version_docs_and_the_resources(live: Live) -> N
 def test_api__health_names_database_and_brokers(live: Live) -> None:
     h = live.client.get("/api/health").json()
     assert h["status"] == "ok"
-    assert h["database"]["ok"] and h["database"]["revision"] == "0004"
+    assert h["database"]["ok"] and h["database"]["revision"] == "0005"
     assert h["brokers"]["running"] and h["brokers"]["command"].startswith("tcp://127.0.0.1:")
     assert live.client.get("/openapi.json").json()["paths"]["/api/tasks"]["post"]
 

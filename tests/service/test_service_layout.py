@@ -277,6 +277,31 @@ def test_layout__the_auction_uses_travel_times_not_coordinates(
     assert live.task(task["id"])["robot"] == "near-by-road"
 
 
+def test_layout__the_auction_uses_each_robots_own_speed(
+    sqlite_url: str, hall_file: str, live_factory: Any
+) -> None:
+    """A robot's own speed (SPEC §10 time on the fleet's clock): from a, c is 8 steps at the
+    fleet's speed; from f, 18 steps, but 5 at four times that speed (edges of 7.3, 3, 4 and
+    4 m: 2 + 1 + 1 + 1 steps). The robot at a registered first, so a tie would go to it."""
+    live = live_factory(sqlite_url, layout=hall_file, dispatcher="hungarian")
+    live.client.patch("/api/auctioneer", json={"paused": True})
+    fast = 4 * FAST["speed"]
+    for rid, node, speed in (("near-at-fleet-speed", "a", None), ("far-and-fast", "f", fast)):
+        body: dict[str, Any] = {"id": rid, "position": [0.0, 0.0], "node": node}
+        if speed is not None:
+            body["speed"] = speed
+        r = live.client.post("/api/robots", json=body)
+        assert r.status_code == 201, r.text
+        assert r.json()["speed"] == speed
+    task = post(live, "P1", "D2").json()
+    rnd = live.client.post("/api/auctioneer/round").json()
+    assert [a["robot"] for a in rnd["awards"]] == ["far-and-fast"]
+    assert live.task(task["id"])["robot"] == "far-and-fast"
+    for bad in (0, -1.0, 1e9, "fast"):
+        r = live.client.post("/api/robots", json={"id": "bad", "speed": bad})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "speed"], bad
+
+
 def test_layout__rest_robots_report_node_edge_progress_and_metres(
     sqlite_url: str, hall_file: str, live_factory: Any
 ) -> None:
@@ -315,6 +340,7 @@ def test_layout__robot_agents_drive_the_routes_and_report_nodes(
         wait_until(
             lambda rid=rid, node=node: live.robot(rid)["node"] == node, 10, f"{rid} at {node}"
         )
+        assert live.robot(rid)["speed"] == FAST["speed"]  # its --speed, the fleet's here
     task = post(live, "P1", "D2").json()  # c → e: r-a is 8 steps from c, r-f 18
     done = live.wait_status(task["id"], "completed", timeout=30)
     assert done["robot"] == "r-a"

@@ -31,7 +31,7 @@ TABLES = [
     "service_state",
     "task",
 ]
-HEAD = "0004"
+HEAD = "0005"
 NEW_IN_0003 = ("audit", "service_lease")
 NEW_IN_0004 = ("layout",)
 
@@ -151,6 +151,37 @@ def test_migrations__0004_keeps_robots_adds_their_place_and_stores_large_layouts
         assert "layout" not in table_names(engine)
         assert "node" not in {c["name"] for c in inspect(engine).get_columns("amr")}
         assert "start_node" not in {c["name"] for c in inspect(engine).get_columns("task")}
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT id FROM amr")).scalar() == "old-1"
+    finally:
+        engine.dispose()
+
+
+def test_migrations__0005_keeps_robots_at_the_fleets_speed_and_downgrades(db_url: str) -> None:
+    """0005: a robot of before has no speed of its own (NULL: the fleet's speed); a downgrade
+    drops the column and keeps the robot."""
+    from sqlalchemy import inspect, text
+
+    engine = make_engine(db_url)
+    try:
+        upgrade(engine, "0004")
+        with engine.begin() as conn:
+            conn.execute(
+                text(
+                    "INSERT INTO amr (id, name, ability, x, y, battery, distance, status, bidder,"
+                    " paused, registered_at, last_seen, transport) VALUES ('old-1', 'old-1', 1,"
+                    " 0, 0, 1, 0, 'idle', 'server', false, 1.0, 1.0, 'zmq')"
+                )
+            )
+        upgrade(engine)
+        assert current_revision(engine) == HEAD
+        with engine.begin() as conn:
+            assert conn.execute(text("SELECT speed FROM amr")).scalar() is None
+            conn.execute(text("UPDATE amr SET speed = 1.25"))
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT speed FROM amr")).scalar() == 1.25
+        downgrade(engine, "0004")
+        assert "speed" not in {c["name"] for c in inspect(engine).get_columns("amr")}
         with engine.connect() as conn:
             assert conn.execute(text("SELECT id FROM amr")).scalar() == "old-1"
     finally:

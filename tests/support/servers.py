@@ -35,6 +35,9 @@ FAST: dict[str, Any] = {
     # offline mid-task; tests of the timeout itself set their own (1.0 s)
     "heartbeat_timeout_s": 3.0,
     "step_s": CELL_S,
+    # the test robots and vehicles drive 1 m a step (--speed 1 / CELL_S): the fleet's speed
+    # too, so that a robot's own speed (its factsheet's speedMax, its --speed) is the fleet's
+    "speed": 1.0 / CELL_S,
 }
 #: the header a client of the API sends so that body-less state changes (pause, cancel, …)
 #: pass the server's cross-site guard (``fleetbid.service.http_guard``)

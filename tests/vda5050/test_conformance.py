@@ -494,4 +494,8 @@ def test_factsheet__requested_answered_and_used_for_dispatch(bench: Bench) -> No
     done = completed(live, task["id"])
     assert done["robot"] == rid("hands")
     assert any(a["actionType"] == "factsheetRequest" for a in conformance_spy.actions("hands"))
+    # its physicalParameters.speedMax (the vehicle's --speed) is the robot's speed class
+    (sheet, *_) = conformance_spy.of("factsheet", "hands")
+    top = sheet["physicalParameters"]["speedMax"]
+    assert wait_until(lambda: (r := live.robot(rid("hands"))) and r["speed"] == top, 5, "speed")
     conformance_spy.assert_valid()

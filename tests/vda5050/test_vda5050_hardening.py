@@ -176,6 +176,7 @@ def test_factsheet__requested_and_its_actions_respected(
     wait_until(lambda: _vehicle(live, "fleetbid-facts")["factsheet"], 5, "factsheet stored")  # type: ignore[index]
     # its ability from the load it carries (maxLoadMass 50 kg: level 1)
     wait_until(lambda: live.robot("fleetbid-facts")["ability"] == 1, 5, "ability 1")  # type: ignore[index]
+    assert live.robot("fleetbid-facts")["speed"] == 1.5  # type: ignore[index]  # its speedMax
     assert live.client.post("/api/robots/fleetbid-facts/pause").status_code == 200
     wait_until(lambda: live.vda()["instant_actions_skipped"] >= 1, 5, "startPause skipped")
     assert "startPause" not in raw.instant_types()

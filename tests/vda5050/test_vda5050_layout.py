@@ -96,3 +96,22 @@ def test_vda5050_sim__a_node_not_on_its_layout_is_refused(tmp_path: Path) -> Non
         timeout=60,
     )
     assert proc.returncode == 2 and "--node: no node 'q'" in proc.stderr, proc.stderr
+
+
+def test_factsheet_speed__a_faster_vehicle_farther_away_gets_the_task(
+    live_factory: Callable[..., Live], spawn_vehicle: Spawn, tmp_path: Path
+) -> None:
+    """The factsheet's ``physicalParameters.speedMax`` is the vehicle's speed class (SPEC §10
+    time; the fleet's clock is 1 m a step at 20 m/s). To P1 at c: "near" at b, 3 m over the
+    10 m/s lane at its 5 m/s = 12 steps; "far" at a, 4 m at 20 m/s + 3 m at 10 m/s = 10 steps.
+    At one speed for all, near (6 steps) would win; it registered first, so a tie would too."""
+    path = tmp_path / "corridor.json"
+    path.write_text(json.dumps(LAYOUT))
+    live = live_factory(layout=str(path), dispatcher="hungarian")
+    spawn_vehicle("near", (4, 0), "--layout", str(path), "--node", "b", speed=5.0)
+    wait_until(lambda: (r := live.robot("fleetbid-near")) and r["speed"] == 5.0, 10, "near")
+    spawn_vehicle("far", (0, 0), "--layout", str(path), "--node", "a", speed=20.0)
+    wait_until(lambda: (r := live.robot("fleetbid-far")) and r["speed"] == 20.0, 10, "far")
+    task = live.post_task("P1", "D1")
+    done = live.wait_status(task["id"], "completed", 20)
+    assert done["robot"] == "fleetbid-far"

@@ -59,6 +59,7 @@ Level = Annotated[int, Field(ge=0, le=10)]
 Ability = Annotated[int, Field(ge=0, le=2)]
 NodeId = Annotated[str, Field(min_length=1, max_length=128)]
 Progress = Annotated[float, Field(ge=0.0, le=1.0)]
+Speed = Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)]  # m/s
 #: The default of the layout fields: left out of the JSON while unset, so the messages of the
 #: grid stay exactly what they were.
 _UNSET: Any = Field(None, exclude_if=lambda v: v is None)
@@ -105,6 +106,7 @@ class Register(_FromRobot):
     battery: float = Field(1.0, ge=0.0, le=1.0)
     bidder: Literal["robot", "server"] = "robot"
     node: NodeId | None = _UNSET  # on a layout: where it stands
+    speed: Speed | None = _UNSET  # its top speed [m/s]: on a layout, its travel times
 
 
 class Heartbeat(_FromRobot):
@@ -167,6 +169,7 @@ class Registered(_Msg):
     tasks: list[TaskInfo] = Field(default_factory=list)
     layout: dict[str, Any] | None = _UNSET  # on a layout: fleetbid's layout JSON
     layout_version: int | None = _UNSET
+    step_speed: float | None = _UNSET  # on a layout: the speed [m/s] of 1 m per clock step
 
 
 class HeartbeatAck(_Msg):

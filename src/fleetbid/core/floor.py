@@ -34,13 +34,16 @@ __all__ = ["Floor", "floor_of", "next_hops"]
 Int32Array = npt.NDArray[np.int32]
 
 
-def next_hops(layout: Layout, speed: float = 1.0) -> tuple[Int32Array, Int32Array]:
+def next_hops(
+    layout: Layout, speed: float = 1.0, step_speed: float | None = None
+) -> tuple[Int32Array, Int32Array]:
     """``(next_hop, hop_steps)``, both ``N × N`` int32: from node ``u`` toward target ``q``
     the next node of :meth:`Layout.route`'s route and the steps of that edge (``u`` and 0 when
     ``u == q`` or no route leads there). Same tie rule as :meth:`Layout.route`: the first
-    out-edge of ``u``, in the layout's edge order, that starts a quickest route."""
-    travel = layout.travel_steps(speed)
-    steps = layout.edge_steps(speed)
+    out-edge of ``u``, in the layout's edge order, that starts a quickest route. Steps as in
+    :meth:`Layout.edge_steps` (one step: 1 m at ``step_speed``, default ``speed``)."""
+    travel = layout.travel_steps(speed, step_speed=step_speed)
+    steps = layout.edge_steps(speed, step_speed=step_speed)
     n = len(layout)
     nxt = np.tile(np.arange(n, dtype=np.int32)[:, None], (1, n))
     hop = np.zeros((n, n), dtype=np.int32)
@@ -63,6 +66,10 @@ def next_hops(layout: Layout, speed: float = 1.0) -> tuple[Int32Array, Int32Arra
 @dataclass(frozen=True, eq=False)
 class Floor:
     """A layout and the tables of a fleet of robots of ``speed`` [m/s] on it.
+
+    One step is the time for 1 m at ``step_speed`` (SPEC §10; default ``speed`` itself). A
+    fleet of mixed speeds shares one clock: each speed class has its own ``Floor``, all with
+    the fleet's ``step_speed`` (:meth:`with_speed`).
 
     - ``travel`` ``(N, N)`` int32: SPEC §10's ``d(p, q)`` in steps, :data:`UNREACHABLE` where
       no route leads;
@@ -89,12 +96,19 @@ class Floor:
     span: int
     scaled: np.ndarray
     source: str  # what names the layout: the name or file it was loaded from, else its map id
+    step_speed: float = 0.0  # the speed whose 1 m is one step (0: ``speed`` itself)
 
     @classmethod
-    def from_layout(cls, layout: Layout, speed: float = 1.0, source: str | None = None) -> Floor:
-        travel = layout.travel_steps(speed).astype(np.int32)
+    def from_layout(
+        cls,
+        layout: Layout,
+        speed: float = 1.0,
+        source: str | None = None,
+        step_speed: float | None = None,
+    ) -> Floor:
+        travel = layout.travel_steps(speed, step_speed=step_speed).astype(np.int32)
         travel.setflags(write=False)
-        nxt, hop = next_hops(layout, speed)
+        nxt, hop = next_hops(layout, speed, step_speed)
         # without task stations tasks run between any two nodes of the largest part of the
         # floor where every node reaches every other
         parts = np.asarray(layout.components)
@@ -128,7 +142,19 @@ class Floor:
             span=max(int(finite.max()), 1),
             scaled=scaled,
             source=layout.map_id if source is None else source,
+            step_speed=0.0 if step_speed is None or step_speed == speed else float(step_speed),
         )
+
+    @property
+    def clock_speed(self) -> float:
+        """The speed [m/s] whose 1 m is one step of this floor's clock."""
+        return self.step_speed or self.speed
+
+    def with_speed(self, speed: float) -> Floor:
+        """The floor of robots of ``speed`` [m/s] on the same clock (itself when equal)."""
+        if float(speed) == self.speed:
+            return self
+        return Floor.from_layout(self.layout, speed, self.source, step_speed=self.clock_speed)
 
     @property
     def map_id(self) -> str:

@@ -45,6 +45,9 @@ class AuctionView:
     task_create: IntArray  # (K,)
     max_steps: int = 1  # episode horizon, used to scale the clock in observations
     floor: Floor | None = None  # the layout's tables; None: the report's grid (SPEC §2)
+    # on a layout, a fleet of mixed speeds: each agent's floor (its speed class, the clock of
+    # ``floor``); None: every agent on ``floor``
+    agent_floors: tuple[Floor, ...] | None = None
 
     @property
     def num_agents(self) -> int:
@@ -72,8 +75,17 @@ class AuctionView:
         return np.abs(np.asarray(p) - np.asarray(q)).sum(axis=-1)
 
     def distance_to_start(self) -> IntArray:
-        """``(A, K)`` distance from each effective position to each task start."""
-        return self.distance(self.agent_pos[:, None, :], self.task_start[None, :, :])
+        """``(A, K)`` distance from each effective position to each task start; with
+        ``agent_floors``, each agent's travel time at its own speed."""
+        if self.agent_floors is None:
+            return self.distance(self.agent_pos[:, None, :], self.task_start[None, :, :])
+        out = np.empty((self.num_agents, self.num_slots), dtype=np.int64)
+        classes: dict[int, tuple[Floor, list[int]]] = {}
+        for i, f in enumerate(self.agent_floors):
+            classes.setdefault(id(f), (f, []))[1].append(i)
+        for f, rows in classes.values():
+            out[rows] = f.distance(self.agent_pos[rows, None, :], self.task_start[None, :, :])
+        return out
 
     def task_length(self) -> IntArray:
         """``(K,)`` distance from each slot's start to its end (0 for empty slots' zeros)."""

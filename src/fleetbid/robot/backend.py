@@ -132,7 +132,9 @@ class LayoutSimBackend:
         if speed <= 0:
             raise ValueError("speed must be > 0")
         self.floor = floor
-        self.step_s = 1.0 / speed  # the floor's steps were counted at this speed
+        # one step of the floor: 1 m at its clock's speed (a floor of the fleet's clock), else
+        # at this robot's speed
+        self.step_s = 1.0 / (floor.step_speed or speed)
         self.runtime_s = runtime_s
         self._clock = clock
         self._node = floor.node(start)

@@ -220,6 +220,7 @@ class Controller:
                 battery=self.backend.battery(),
                 bidder="server" if self.cfg.server_bids else "robot",
                 node=node,  # None: left out of the message (the grid's)
+                speed=self.cfg.speed,
             )
         )
 
@@ -259,7 +260,7 @@ class Controller:
             return
         if isinstance(msg, protocol.Registered):
             if msg.layout is not None:
-                self._use_layout(msg.layout, msg.layout_version)
+                self._use_layout(msg.layout, msg.layout_version, msg.step_speed)
             self.registered = True
             self.heartbeat_s = min(self.cfg.heartbeat_s, msg.heartbeat_s)
             self._connect_brokers(msg.task_endpoint, msg.bidding_endpoint)
@@ -299,10 +300,14 @@ class Controller:
                 self.removed = True
                 self._stop.set()
 
-    def _use_layout(self, data: dict[str, object], version: int | None) -> None:
+    def _use_layout(
+        self, data: dict[str, object], version: int | None, step_speed: float | None = None
+    ) -> None:
         """The server runs on a layout: drive it with a :class:`LayoutSimBackend` (the
         simulated robot only; a backend given to the controller stays), placed at ``--node``
-        at the first registration, else at the node it stands at or nearest its position."""
+        at the first registration, else at the node it stands at or nearest its position.
+        Its floor counts steps on the server's clock (1 m at ``step_speed``), so that its
+        on-board bids are travel times at its own ``--speed`` in the server's steps."""
         if self.cfg.driver != "sim" or self._own_backend is False:
             return
         if self.floor is not None and self.layout_key == (data.get("map_id"), version):
@@ -311,7 +316,7 @@ class Controller:
         from fleetbid.core.layout import LayoutError, read_json
 
         try:
-            floor = Floor.from_layout(read_json(data), self.cfg.speed)
+            floor = Floor.from_layout(read_json(data), self.cfg.speed, step_speed=step_speed)
         except LayoutError as exc:
             log.warning("%s: cannot use the server's layout (%s)", self.cfg.id, shown(exc, 200))
             return

@@ -94,7 +94,7 @@ def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
     if not tasks:
         return None
     robots = s.execute(
-        select(AMR.id, AMR.ability, AMR.x, AMR.y, AMR.bidder, AMR.node, AMR.next_node)
+        select(AMR.id, AMR.ability, AMR.x, AMR.y, AMR.bidder, AMR.node, AMR.next_node, AMR.speed)
         .where(AMR.status.in_((IDLE, BUSY)), AMR.paused.is_(False))
         .order_by(AMR.seq)
     ).all()
@@ -143,8 +143,12 @@ def _live_state(fleet: Fleet, s: Session, now: float) -> LiveState | None:
         ends = [[x.end_x, x.end_y] for x in tasks]
     width = pos.shape[1]
     t = int(fleet.steps(now))
+    agent_floors = None  # a fleet of mixed speeds: each robot's travel times at its own speed
+    if plan.floor is not None and any(plan.floor_at(r.speed) is not plan.floor for r in robots):
+        agent_floors = tuple(plan.floor_at(r.speed) or plan.floor for r in robots)
     view = AuctionView(
         floor=plan.floor,
+        agent_floors=agent_floors,
         grid=plan.grid,
         t=t,
         queue_capacity=run.queue,
@@ -247,6 +251,9 @@ def sub_view(view: AuctionView, rows: np.ndarray) -> AuctionView:
         task_create=view.task_create,
         max_steps=view.max_steps,
         floor=view.floor,
+        agent_floors=(
+            None if view.agent_floors is None else tuple(view.agent_floors[i] for i in rows)
+        ),
     )
 
 

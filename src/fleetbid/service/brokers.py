@@ -624,6 +624,7 @@ class Brokers:
                     msg.battery,
                     msg.bidder,
                     node=msg.node,
+                    speed=msg.speed,
                 )
             except robots.RobotIdTaken as exc:  # a VDA 5050 vehicle's id: the agent stops
                 self._reject("invalid", exc.message, msg.robot)

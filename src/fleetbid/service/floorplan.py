@@ -11,6 +11,12 @@ Manhattan. On a layout places are nodes; the plan holds the core's
 uses (``AuctionView(floor=…)``, positions as node indices of shape ``(…, 1)``).
 
 Lookup order of a name on a layout: a station name first, then a node id.
+
+A fleet of mixed speeds (a robot's own ``speed``: a VDA 5050 factsheet's ``speedMax``, a robot
+agent's ``--speed``) shares the one clock of the fleet's speed; :meth:`FloorPlan.floor_at`
+gives each speed class its floor (built once per speed, on that clock), whose travel times
+the dispatchers use for that robot (``AuctionView(agent_floors=…)``). On the grid every robot
+moves one cell a step, as in the report.
 """
 
 from __future__ import annotations
@@ -80,6 +86,7 @@ class FloorPlan:
         self.source = source
         self.floor: Floor | None = None
         self._json: dict[str, Any] | None = None
+        self._classes: dict[float, Floor] = {}
         if layout is not None:
             for node in layout.nodes:
                 if len(node.id) > MAX_NODE_ID:
@@ -121,10 +128,26 @@ class FloorPlan:
         return self._json
 
     def registered_extra(self) -> dict[str, Any]:
-        """What a ``registered`` reply adds on a layout: the layout and its version."""
-        if self.layout is None:
+        """What a ``registered`` reply adds on a layout: the layout, its version and the speed
+        of the clock (1 m per step at ``step_speed``)."""
+        if self.layout is None or self.floor is None:
             return {}
-        return {"layout": self.layout_json(), "layout_version": self.version}
+        return {
+            "layout": self.layout_json(),
+            "layout_version": self.version,
+            "step_speed": self.floor.clock_speed,
+        }
+
+    def floor_at(self, speed: float | None) -> Floor | None:
+        """The floor of robots of ``speed`` [m/s] on the fleet's clock (None: the fleet's
+        speed; on the grid None)."""
+        if self.floor is None or speed is None or float(speed) == self.floor.speed:
+            return self.floor
+        key = float(speed)
+        floor = self._classes.get(key)
+        if floor is None:
+            floor = self._classes[key] = self.floor.with_speed(key)
+        return floor
 
     def announce_extra(self) -> dict[str, Any]:
         """What a round's ``announce`` adds on a layout: its mapId and version."""

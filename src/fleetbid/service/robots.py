@@ -97,6 +97,7 @@ def _public(s: Session, robot: AMR) -> RobotPublic:
         node=robot.node,
         edge=edge,
         progress=robot.progress,
+        speed=robot.speed,
         id=robot.id,
         name=robot.name,
         ability=robot.ability,
@@ -242,9 +243,11 @@ def register(
     bidder: str,
     transport: str = ZMQ,
     node: str | None = None,
+    speed: float | None = None,
 ) -> tuple[RobotPublic, list[protocol.TaskInfo], bool]:
     """Add a robot, or bring a known one back (same agent index); ``(robot, held, paused)``.
-    On a layout it stands at ``node`` (default: the node nearest its position).
+    On a layout it stands at ``node`` (default: the node nearest its position); ``speed`` [m/s]
+    is its own (None: the fleet's speed).
 
     :class:`RobotIdTaken` when the id belongs to a robot of another ``transport``."""
     check_position(fleet, position)
@@ -268,6 +271,7 @@ def register(
                 last_seen=now,
                 transport=transport,
                 node=where.node,
+                speed=speed,
             )
             s.add(robot)
             s.flush()
@@ -278,6 +282,7 @@ def register(
                 _lower_ability(fleet, s, robot, ability, now)
             robot.name = name or robot.name
             robot.ability = ability
+            robot.speed = speed
             robot.x, robot.y = position
             robot.node, robot.next_node, robot.progress = where.node, None, None
             robot.battery = battery
@@ -312,6 +317,7 @@ def register_rest(fleet: Fleet, body: RobotCreate) -> RobotPublic:
         body.battery,
         bidder="server",
         node=body.node,
+        speed=body.speed,
     )
     return robot
 

@@ -183,6 +183,8 @@ class RobotCreate(BaseModel):
     position: PositionIn = (0.0, 0.0)
     battery: Annotated[Float, Field(ge=0, le=1)] = 1.0
     node: NodeKey | None = None  # on a layout: where it stands (default: nearest node)
+    # its top speed [m/s] (default: the fleet's): on a layout, its travel times
+    speed: Annotated[Float, Field(gt=0, le=100)] | None = None
 
 
 class RobotState(BaseModel):
@@ -212,6 +214,7 @@ class RobotPublic(BaseModel):
     node: str | None = None
     edge: tuple[str, str] | None = None
     progress: float | None = None
+    speed: float | None = None  # its own speed [m/s]; None: the fleet's (GET /api/fleet)
     battery: float
     distance: float
     status: str

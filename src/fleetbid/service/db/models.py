@@ -68,6 +68,9 @@ class AMR(Base):
     node: Mapped[str | None] = mapped_column(String(128))
     next_node: Mapped[str | None] = mapped_column(String(128))
     progress: Mapped[float | None] = mapped_column(Double)
+    # its own top speed [m/s] (a VDA 5050 factsheet's speedMax, a robot agent's --speed): on a
+    # layout its travel times are those of its speed class; None: the fleet's speed
+    speed: Mapped[float | None] = mapped_column(Double)
 
 
 class Basket(Base):

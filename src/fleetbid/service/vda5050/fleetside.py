@@ -9,6 +9,7 @@ vehicles' positions are written as the robots' reports. Worker thread only.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from typing import TYPE_CHECKING
 
@@ -86,6 +87,15 @@ class FleetSide:
         levels = [level for kg, level in self.by_load if mass >= kg]
         return max(levels) if levels else default
 
+    def speed(self, v: Vehicle) -> float | None:
+        """The vehicle's speed [m/s]: its factsheet's ``physicalParameters.speedMax`` (a
+        positive finite number), else None (the fleet's speed)."""
+        phys = v.factsheet.physicalParameters if v.factsheet is not None else None
+        top = phys.speedMax if phys is not None else None
+        if not isinstance(top, int | float) or isinstance(top, bool):
+            return None
+        return float(top) if math.isfinite(top) and 0 < top <= 100 else None
+
     def ask_factsheet(self, v: Vehicle) -> None:
         """``factsheetRequest``, again every ``FACTSHEET_RETRY_S`` while unanswered, up to
         ``FACTSHEET_TRIES`` times (a vehicle may subscribe to instantActions only after it
@@ -100,9 +110,10 @@ class FleetSide:
         self.link.instant(v, "factsheetRequest")
 
     def factsheet_changed(self, v: Vehicle) -> None:
-        """A new factsheet: availability (the actions it lists) and, joined, its ability."""
+        """A new factsheet: availability (the actions it lists) and, joined, its ability and
+        speed."""
         if v.available:
-            self._register(v)  # the same robot, its ability from the factsheet
+            self._register(v)  # the same robot, its ability and speed from the factsheet
         self.update_availability(v)
 
     # ------------------------------------------------------------------ availability
@@ -162,6 +173,7 @@ class FleetSide:
                 min(1.0, max(0.0, st.batteryState.batteryCharge / 100.0)),
                 bidder="server",
                 transport=VDA5050,
+                speed=self.speed(v),
             )
         except robots.RobotIdTaken as exc:  # a ZeroMQ robot has the id: never taken over
             log.warning("vda5050: %s/%s refused: %s", v.manufacturer, v.serial, exc)
