@@ -172,3 +172,21 @@ def test_protocol__layout_fields_round_trip_and_grid_messages_are_unchanged() ->
     msg = protocol.parse_server_message(protocol.encode(protocol.Assign(task=info)))
     assert (msg.task.start_node, msg.task.end_node) == ("c", "a")
     assert np.isfinite(back.position[0])
+
+
+def test_protocol__a_robots_speed_and_the_clocks_step_speed_are_optional_fields() -> None:
+    plain = protocol.Register(robot="r", position=(0.0, 0.0))
+    assert "speed" not in json.loads(protocol.encode(plain))  # left out when not given
+    fast = protocol.parse_robot_message(
+        protocol.encode(protocol.Register(robot="r", position=(0.0, 0.0), speed=250.0))
+    )
+    assert isinstance(fast, protocol.Register) and fast.speed == 250.0
+    for bad in (0, -1, "inf", "nan"):
+        raw = json.loads(protocol.encode(plain)) | {"speed": bad}
+        with pytest.raises(ValueError, match="speed"):
+            protocol.Register.model_validate_json(json.dumps(raw))
+    reply = protocol.Registered(
+        robot="r", task_endpoint="a", bidding_endpoint="b", heartbeat_s=1.0, step_speed=0.26
+    )
+    back = protocol.parse_server_message(protocol.encode(reply))
+    assert isinstance(back, protocol.Registered) and back.step_speed == 0.26

@@ -59,7 +59,7 @@ Level = Annotated[int, Field(ge=0, le=10)]
 Ability = Annotated[int, Field(ge=0, le=2)]
 NodeId = Annotated[str, Field(min_length=1, max_length=128)]
 Progress = Annotated[float, Field(ge=0.0, le=1.0)]
-Speed = Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)]  # m/s
+Speed = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]  # m/s (any positive, finite)
 #: The default of the layout fields: left out of the JSON while unset, so the messages of the
 #: grid stay exactly what they were.
 _UNSET: Any = Field(None, exclude_if=lambda v: v is None)
