@@ -67,6 +67,23 @@ def test_layout_check__json_and_speed(tmp_path, capsys):
     assert summary["stations_mutually_reachable"] is True
 
 
+def test_layout_check__traffic_line_and_a_warning_for_a_floor_without_loops(tmp_path, capsys):
+    assert main(["layout", "check", write(tmp_path, floor())]) == 0
+    text = capsys.readouterr().out
+    assert "traffic    4 nodes on loops, 0 dead-end spurs" in text and "warning" not in text
+    corridor = floor(
+        nodes=[*floor()["nodes"], {"id": "e", "x": 6, "y": 0}],
+        edges=[{"from": u, "to": v, "two_way": True} for u, v in ("ab", "bc", "cd", "be")],
+    )
+    assert main(["layout", "check", write(tmp_path, corridor, "corridor.json")]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "traffic 0 nodes on loops" in text
+    assert "traffic warning: 5 nodes in parts with no loop" in text
+    assert main(["layout", "check", write(tmp_path, corridor, "corridor.json"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["traffic"]["tree_nodes"] == 5 and summary["traffic"]["core_nodes"] == 0
+
+
 def test_layout_check__grid(capsys):
     assert main(["layout", "check", "grid:10x10"]) == 0
     text = capsys.readouterr().out

@@ -20,7 +20,13 @@ from fleetbid.contracts.errors import ConfigError
 from fleetbid.core.floor import Floor, floor_of
 from fleetbid.core.layout import Edge, Layout, Node, Station
 from fleetbid.core.layout.movingai import build_layout
-from fleetbid.core.traffic import Traffic, TrafficError, count_conflicts, roads_of
+from fleetbid.core.traffic import (
+    Traffic,
+    TrafficError,
+    count_conflicts,
+    roads_of,
+    traffic_summary,
+)
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -130,6 +136,29 @@ def corridor_with_pocket() -> Floor:
     nodes = [Node(i, float(k), 0.0) for k, i in enumerate(ids)] + [Node("p", 2.0, 1.0)]
     edges = [e for a, b in itertools.pairwise(ids) for e in two_way(a, b)]
     return floor_of(Layout("pocket", nodes, [*edges, *two_way("c2", "p")]))
+
+
+def test_summary__what_layout_check_reports_for_traffic():
+    # a tree: no loop, so no core and no spur, all of it without PIBT's guarantee
+    assert traffic_summary(corridor_with_pocket()) == {
+        "core_nodes": 0, "spurs": 0, "spur_nodes": 0, "tree_nodes": 6, "core_bridges": 0,
+    }  # fmt: skip
+    # two rings of 4 joined by a corridor of two lanes, and a dead end of 2 nodes off one ring
+    a = ring_layout(4, map_id="two-rings")
+    b_nodes = [Node(f"s{i}", 10.0 + i, 0.0) for i in range(4)]
+    b_edges = [e for i in range(4) for e in two_way(f"s{i}", f"s{(i + 1) % 4}")]
+    links = [Node("m", 6.0, 0.0), Node("x", 0.0, 5.0), Node("y", 0.0, 6.0)]
+    lanes = [*two_way("r2", "m"), *two_way("m", "s0"), *two_way("r0", "x"), *two_way("x", "y")]
+    floor = floor_of(
+        Layout("two-rings", [*a.nodes, *b_nodes, *links], [*a.edges, *b_edges, *lanes])
+    )
+    assert traffic_summary(floor) == {
+        "core_nodes": 9, "spurs": 1, "spur_nodes": 2, "tree_nodes": 0, "core_bridges": 2,
+    }  # fmt: skip
+    shipped = traffic_summary(floor_of("fleetbid-warehouse"))
+    assert shipped["core_nodes"] + shipped["spur_nodes"] == 259
+    assert shipped["spurs"] == len(roads_of(floor_of("fleetbid-warehouse")).spur_exit) > 0
+    assert shipped["tree_nodes"] == shipped["core_bridges"] == 0
 
 
 def test_head_on__corridor_with_pocket_never_conflicts():

@@ -33,14 +33,19 @@ def layout_check(spec: LayoutSpec, speed: Speed = 1.0, as_json: JsonFlag = False
     """Validate a layout and print what it holds.
 
     Prints its map id, nodes, edges, stations by kind, whether all stations are mutually
-    reachable, and the largest travel time in steps. A broken layout exits with status 2 and
-    one line naming the element (dangling edge, duplicate id, unknown station kind,
-    unreachable station)."""
+    reachable, the largest travel time in steps, and what traffic control (--traffic) meets:
+    nodes on loops, dead-end spurs, and a warning for parts where PIBT has no guarantee. A
+    broken layout exits with status 2 and one line naming the element (dangling edge,
+    duplicate id, unknown station kind, unreachable station)."""
+    from fleetbid.core.floor import Floor
     from fleetbid.core.layout import load_layout
+    from fleetbid.core.traffic import traffic_summary
 
     if not (math.isfinite(speed) and speed > 0):
         raise ConfigError("--speed", f"must be a positive number of m/s, got {speed}")
-    summary = load_layout(spec).summary(speed)
+    layout = load_layout(spec)
+    summary = layout.summary(speed)
+    summary["traffic"] = traffic_summary(Floor.from_layout(layout, speed))
     if as_json:
         print_json(summary)
         return
@@ -62,6 +67,17 @@ def layout_check(spec: LayoutSpec, speed: Speed = 1.0, as_json: JsonFlag = False
         + ("yes" if not pairs else f"no ({pairs} ordered node pairs have no route)")
     )
     lines.append(f"  largest travel time: {summary['max_travel_steps']} steps at {speed:g} m/s")
+    tr = summary["traffic"]
+    lines.append(
+        f"  traffic    {tr['core_nodes']} nodes on loops, {tr['spurs']} dead-end spurs "
+        f"({tr['spur_nodes']} nodes, one robot at a time)"
+    )
+    if tr["tree_nodes"] or tr["core_bridges"]:
+        lines.append(
+            f"  traffic warning: {tr['tree_nodes']} nodes in parts with no loop and "
+            f"{tr['core_bridges']} lanes between loops on no loop: two robots meeting head-on "
+            "there may wait for ever with --traffic (docs/traffic.md, limitations)"
+        )
     out.print("\n".join(lines), highlight=False, markup=False)
 
 

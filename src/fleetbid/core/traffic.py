@@ -84,6 +84,7 @@ __all__ = [
     "TrafficEvent",
     "count_conflicts",
     "roads_of",
+    "traffic_summary",
 ]
 
 Int32Array = npt.NDArray[np.int32]
@@ -129,10 +130,9 @@ class Roads:
         return list(zip(self.nbr[a:b].tolist(), self.steps[a:b].tolist(), strict=True))
 
 
-def _spurs(n: int, undirected: list[set[int]]) -> tuple[Int32Array, Int32Array]:
-    """Peel nodes of one neighbour until none is left: what was peeled hangs off the core in
-    trees (spurs). Each tree is one spur, its exit the core node it hangs from. A floor with no
-    cycle at all has no core; then nothing is a spur (and PIBT gives no guarantee there)."""
+def _peel(n: int, undirected: list[set[int]]) -> npt.NDArray[np.bool_]:
+    """The nodes peeled off by removing nodes of at most one neighbour until none is left:
+    everything but the core (the nodes on cycles of the undirected floor, and between them)."""
     degree = [len(s) for s in undirected]
     peeled = np.zeros(n, dtype=bool)
     stack = [u for u in range(n) if degree[u] <= 1]
@@ -146,6 +146,14 @@ def _spurs(n: int, undirected: list[set[int]]) -> tuple[Int32Array, Int32Array]:
                 degree[v] -= 1
                 if degree[v] <= 1:
                     stack.append(v)
+    return peeled
+
+
+def _spurs(n: int, undirected: list[set[int]]) -> tuple[Int32Array, Int32Array]:
+    """What :func:`_peel` takes off hangs off the core in trees (spurs). Each tree is one
+    spur, its exit the core node it hangs from. A floor with no cycle at all has no core; then
+    nothing is a spur (and PIBT gives no guarantee there)."""
+    peeled = _peel(n, undirected)
     spur = np.full(n, -1, dtype=np.int32)
     exits: list[int] = []
     if peeled.all():
@@ -173,6 +181,73 @@ def _spurs(n: int, undirected: list[set[int]]) -> tuple[Int32Array, Int32Array]:
         exits.append(exit_node)
     spur[spur == -2] = -1
     return spur, np.asarray(exits, dtype=np.int32)
+
+
+def _undirected(floor: Floor) -> list[set[int]]:
+    layout = floor.layout
+    undirected: list[set[int]] = [set() for _ in range(len(layout))]
+    for e in layout.edges:
+        u, v = layout.index[e.start], layout.index[e.end]
+        if u != v:
+            undirected[u].add(v)
+            undirected[v].add(u)
+    return undirected
+
+
+def _bridges(undirected: list[set[int]], keep: npt.NDArray[np.bool_]) -> int:
+    """The bridges (lanes on no cycle) of the undirected floor restricted to ``keep``:
+    Tarjan's low-link, iteratively."""
+    n = len(undirected)
+    index = np.full(n, -1, dtype=np.int64)
+    low = np.zeros(n, dtype=np.int64)
+    count = 0
+    bridges = 0
+    for root in range(n):
+        if not keep[root] or index[root] >= 0:
+            continue
+        index[root] = low[root] = count
+        count += 1
+        stack = [(root, -1, iter(sorted(undirected[root])))]
+        while stack:
+            u, parent, it = stack[-1]
+            for v in it:
+                if not keep[v] or v == parent:
+                    continue
+                if index[v] < 0:
+                    index[v] = low[v] = count
+                    count += 1
+                    stack.append((v, u, iter(sorted(undirected[v]))))
+                    break
+                low[u] = min(low[u], index[v])
+            else:
+                stack.pop()
+                if parent >= 0:
+                    low[parent] = min(low[parent], low[u])
+                    if low[u] > index[parent]:
+                        bridges += 1
+    return bridges
+
+
+def traffic_summary(floor: Floor) -> dict[str, int]:
+    """What ``fleetbid layout check`` says of a floor for ``traffic = on``: ``core_nodes`` (on
+    or between cycles of the undirected floor), ``spurs`` and ``spur_nodes`` (dead ends,
+    entered one robot at a time), ``tree_nodes`` (parts with no cycle at all) and
+    ``core_bridges`` (lanes of the core on no cycle: corridors between loops). PIBT's
+    guarantee that every robot reaches its goal holds where every lane lies on a cycle; spurs
+    are covered by their rule; on tree parts and bridges two robots meeting head-on may wait
+    for ever (without a conflict)."""
+    undirected = _undirected(floor)
+    n = len(undirected)
+    peeled = _peel(n, undirected)
+    spur, exits = _spurs(n, undirected)
+    in_spur = spur >= 0
+    return {
+        "core_nodes": int((~peeled).sum()),
+        "spurs": int(exits.size),
+        "spur_nodes": int(in_spur.sum()),
+        "tree_nodes": int((peeled & ~in_spur).sum()),
+        "core_bridges": _bridges(undirected, ~peeled),
+    }
 
 
 @functools.lru_cache(maxsize=16)
