@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import insert, select
+from sqlalchemy import Engine, insert, select
 
 from fleetbid.service.db.models import Base, ServiceState
 from fleetbid.service.db.session import (
@@ -34,6 +34,20 @@ TABLES = [
 HEAD = "0005"
 NEW_IN_0003 = ("audit", "service_lease")
 NEW_IN_0004 = ("layout",)
+
+
+def insert_old_robot(engine: Engine) -> None:
+    """A robot row of a database at revision 0003 or later, ``old-1``."""
+    from sqlalchemy import text
+
+    with engine.begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO amr (id, name, ability, x, y, battery, distance, status, bidder,"
+                " paused, registered_at, last_seen, transport) VALUES ('old-1', 'old-1', 1,"
+                " 0, 0, 1, 0, 'idle', 'server', false, 1.0, 1.0, 'zmq')"
+            )
+        )
 
 
 def test_migrations__upgrade_matches_models_and_downgrade_empties(db_url: str) -> None:
@@ -120,14 +134,7 @@ def test_migrations__0004_keeps_robots_adds_their_place_and_stores_large_layouts
     engine = make_engine(db_url)
     try:
         upgrade(engine, "0003")
-        with engine.begin() as conn:
-            conn.execute(
-                text(
-                    "INSERT INTO amr (id, name, ability, x, y, battery, distance, status, bidder,"
-                    " paused, registered_at, last_seen, transport) VALUES ('old-1', 'old-1', 1,"
-                    " 0, 0, 1, 0, 'idle', 'server', false, 1.0, 1.0, 'zmq')"
-                )
-            )
+        insert_old_robot(engine)
         upgrade(engine)
         assert current_revision(engine) == HEAD
         data = '{"nodes": [' + ",".join(f'{{"id": "n{i}"}}' for i in range(30000)) + "]}"
@@ -165,14 +172,7 @@ def test_migrations__0005_keeps_robots_at_the_fleets_speed_and_downgrades(db_url
     engine = make_engine(db_url)
     try:
         upgrade(engine, "0004")
-        with engine.begin() as conn:
-            conn.execute(
-                text(
-                    "INSERT INTO amr (id, name, ability, x, y, battery, distance, status, bidder,"
-                    " paused, registered_at, last_seen, transport) VALUES ('old-1', 'old-1', 1,"
-                    " 0, 0, 1, 0, 'idle', 'server', false, 1.0, 1.0, 'zmq')"
-                )
-            )
+        insert_old_robot(engine)
         upgrade(engine)
         assert current_revision(engine) == HEAD
         with engine.begin() as conn:

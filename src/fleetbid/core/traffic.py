@@ -258,7 +258,6 @@ def roads_of(floor: Floor) -> Roads:
     steps_of = layout.edge_steps(floor.speed)
     best: dict[tuple[int, int], int] = {}
     order: list[list[int]] = [[] for _ in range(n)]
-    undirected: list[set[int]] = [set() for _ in range(n)]
     for k, e in enumerate(layout.edges):
         u, v = layout.index[e.start], layout.index[e.end]
         if u == v:
@@ -269,13 +268,11 @@ def roads_of(floor: Floor) -> Roads:
             best[(u, v)] = s
         else:
             best[(u, v)] = min(best[(u, v)], s)
-        undirected[u].add(v)
-        undirected[v].add(u)
     ptr = np.zeros(n + 1, dtype=np.int64)
     ptr[1:] = np.cumsum([len(o) for o in order])
     nbr = np.asarray([v for o in order for v in o], dtype=np.int32)
     steps = np.asarray([best[(u, v)] for u, o in enumerate(order) for v in o], dtype=np.int32)
-    spur, exits = _spurs(n, undirected)
+    spur, exits = _spurs(n, _undirected(floor))
     park = np.zeros(n, dtype=bool)
     park[layout.station_nodes("park")] = True
     return Roads(floor, ptr, nbr, steps, spur, exits, park, best)
