@@ -65,7 +65,19 @@ def test_robot_fault__unstarted_tasks_requeued_carried_load_delivered_on_return(
                     return str(rob["id"])
             return None
 
+        def requeues_from(robot: str) -> dict[str, int]:
+            return {
+                t: sum(
+                    a["robot"] == robot and a["outcome"] == "requeued"
+                    for a in c.get(f"/api/tasks/{t}").json()["assignments"]
+                )
+                for t in acked
+            }
+
         dead = wait_until(victim, 20, "a robot carrying a load and holding one more task")
+        # a loaded machine may stall a robot past the 1 s timeout before the fault: a task it
+        # gave back then, and took again and finished, is no task of this fault
+        before = requeues_from(dead)
         procs[dead].send_signal(signal.SIGKILL if fault == "killed" else signal.SIGSTOP)
         wait_until(
             lambda: c.get(f"/api/robots/{dead}").json()["status"] == "offline",
@@ -75,14 +87,8 @@ def test_robot_fault__unstarted_tasks_requeued_carried_load_delivered_on_return(
         held = {t: c.get(f"/api/tasks/{t}").json() for t in acked}
         carried = [t for t, x in held.items() if x["robot"] == dead and x["status"] == "picked_up"]
         assert len(carried) == 1
-        requeued = [
-            t
-            for t in acked
-            if any(
-                a["robot"] == dead and a["outcome"] == "requeued"
-                for a in c.get(f"/api/tasks/{t}").json()["assignments"]
-            )
-        ]
+        after = requeues_from(dead)
+        requeued = [t for t in acked if after[t] > before[t]]
         assert requeued, "the task the robot had not picked up was not re-queued"
 
         def others_done() -> bool:
